@@ -1,0 +1,94 @@
+"""Compile CasADi functions to C with the machine's C compiler, cached on disk.
+
+CasADi's virtual machine evaluates the wrist ODE in ~10 µs; the generated C code in ~1 µs.
+:func:`compile_functions` writes the C source of a set of functions, compiles it once into a
+shared library named by the hash of the source, and loads it back with ``casadi.external``.
+The cache lives in ``$TCAWRIST_CACHE`` (default ``~/.cache/tcawrist``). If no C compiler is
+found, or ``TCAWRIST_COMPILE=0`` is set, the functions are returned uncompiled (slower, same
+results) and a warning is logged once.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+
+__all__ = ["cache_dir", "compile_functions", "compiler_available"]
+
+log = logging.getLogger(__name__)
+_warned = False
+
+
+def cache_dir() -> Path:
+    """Directory of compiled libraries."""
+    root = os.environ.get("TCAWRIST_CACHE")
+    return Path(root) if root else Path.home() / ".cache" / "tcawrist"
+
+
+def compiler_available() -> str | None:
+    """Path of the C compiler used, or None (compilation disabled or no compiler)."""
+    if os.environ.get("TCAWRIST_COMPILE", "1") == "0":
+        return None
+    return shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+
+
+def compile_functions(name: str, functions: list[ca.Function],
+                      flags: tuple[str, ...] = ("-O2",)) -> dict[str, ca.Function]:
+    """Compile ``functions`` into one cached shared library and load them back.
+
+    Parameters
+    ----------
+    name
+        Base name of the library (letters, digits, underscores).
+    functions
+        CasADi functions; their derivatives are compiled only if included explicitly
+        (e.g. ``f.jacobian()``, named ``jac_<f>`` so that CasADi finds it).
+    flags
+        C compiler flags.
+
+    Returns
+    -------
+    dict
+        ``{function name: loaded function}``; the uncompiled originals if no compiler.
+    """
+    global _warned
+    cc = compiler_available()
+    if cc is None:
+        if not _warned:
+            log.warning("no C compiler (or TCAWRIST_COMPILE=0): using CasADi's interpreter")
+            _warned = True
+        return {f.name(): f for f in functions}
+    with tempfile.TemporaryDirectory() as tmp:
+        src_name = f"{name}.c"
+        cg = ca.CodeGenerator(src_name, {"with_header": False})
+        for f in functions:
+            cg.add(f)
+        cwd = os.getcwd()
+        try:
+            os.chdir(tmp)
+            cg.generate()
+        finally:
+            os.chdir(cwd)
+        src = Path(tmp, src_name).read_bytes()
+        digest = hashlib.sha256(src + " ".join(flags).encode()).hexdigest()[:16]
+        lib = cache_dir() / f"{name}_{digest}.so"
+        if not lib.exists():
+            lib.parent.mkdir(parents=True, exist_ok=True)
+            part = lib.with_suffix(f".{os.getpid()}.part")
+            log.info("compiling %s (%d functions) -> %s", name, len(functions), lib)
+            try:
+                subprocess.run([cc, *flags, "-fPIC", "-shared", str(Path(tmp, src_name)),
+                                "-o", str(part), "-lm"], check=True, capture_output=True)
+            except subprocess.CalledProcessError as exc:
+                log.warning("C compilation failed, using the interpreter: %s",
+                            exc.stderr.decode(errors="replace")[-500:])
+                return {f.name(): f for f in functions}
+            os.replace(part, lib)  # atomic: concurrent processes never load a partial file
+    return {f.name(): ca.external(f.name(), str(lib)) for f in functions}

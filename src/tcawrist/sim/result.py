@@ -1,0 +1,193 @@
+"""Labelled simulation results and their logs (CSV or Parquet).
+
+A log has one row per control instant ``t_k = k dt``: the state at ``t_k`` and the powers
+applied from ``t_k`` on. Columns carry their unit; angles are written in degrees (the
+user-facing edge) and read back to radians.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["SimResult", "LogError", "COLUMNS", "read_log"]
+
+#: Log columns and their factor from SI (rad, W, °C) to the file unit.
+COLUMNS: tuple[tuple[str, float], ...] = (
+    ("t_s", 1.0),
+    ("theta_deg", 180 / math.pi),
+    ("phi_deg", 180 / math.pi),
+    ("dtheta_deg_s", 180 / math.pi),
+    ("dphi_deg_s", 180 / math.pi),
+    ("T1_C", 1.0), ("T2_C", 1.0), ("T3_C", 1.0),
+    ("P1_W", 1.0), ("P2_W", 1.0), ("P3_W", 1.0),
+)
+REQUIRED = ("t_s", "theta_deg", "phi_deg", "P1_W", "P2_W", "P3_W")
+
+
+class LogError(ValueError):
+    """A log file is unreadable or inconsistent; the message names the problem."""
+
+
+@dataclass
+class SimResult:
+    """A time series of states and inputs.
+
+    Attributes
+    ----------
+    t : ndarray (n,)
+        Time (s).
+    x : ndarray (n, 7)
+        Polar states ``[theta, phi, dtheta, dphi, T1, T2, T3]`` (rad, rad/s, °C).
+    u : ndarray (n, 3)
+        Powers (W) applied from ``t[k]`` on.
+    meta : dict
+        Free-form description (parameter set, integrator, ...).
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.t = np.asarray(self.t, dtype=float)
+        self.x = np.asarray(self.x, dtype=float)
+        self.u = np.asarray(self.u, dtype=float)
+        n = self.t.shape[0]
+        if self.x.shape != (n, 7) or self.u.shape != (n, 3):
+            raise ValueError(f"inconsistent shapes t{self.t.shape} x{self.x.shape} u{self.u.shape}")
+
+    @property
+    def theta(self) -> np.ndarray:
+        """Bending angle (rad)."""
+        return self.x[:, 0]
+
+    @property
+    def phi(self) -> np.ndarray:
+        """Bending direction (rad, in [0, 2 pi))."""
+        return self.x[:, 1]
+
+    @property
+    def temperatures(self) -> np.ndarray:
+        """TCA temperatures (°C), shape (n, 3)."""
+        return self.x[:, 4:7]
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """The log columns in file units."""
+        data = np.column_stack([self.t, self.x, self.u])
+        return {name: data[:, i] * f for i, (name, f) in enumerate(COLUMNS)}
+
+    def to_csv(self, path: str | Path) -> Path:
+        """Write the log as CSV (atomically: a temporary file renamed into place)."""
+        path = Path(path)
+        cols = self.columns()
+        tmp = path.with_name(path.name + ".part")
+        with tmp.open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(cols)
+            for row in zip(*cols.values(), strict=True):
+                w.writerow([f"{v:.10g}" for v in row])
+        tmp.replace(path)
+        return path
+
+    def to_parquet(self, path: str | Path) -> Path:
+        """Write the log as Parquet, with ``meta`` as key-value metadata."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        path = Path(path)
+        table = pa.table(self.columns())
+        table = table.replace_schema_metadata({k: str(v) for k, v in self.meta.items()})
+        tmp = path.with_name(path.name + ".part")
+        pq.write_table(table, tmp)
+        tmp.replace(path)
+        return path
+
+    def save(self, path: str | Path) -> Path:
+        """Write CSV or Parquet by the file's suffix."""
+        path = Path(path)
+        if path.suffix == ".parquet":
+            return self.to_parquet(path)
+        if path.suffix == ".csv":
+            return self.to_csv(path)
+        raise ValueError(f"{path}: log files end in .csv or .parquet")
+
+
+def _from_columns(cols: Mapping[str, np.ndarray], source: str) -> SimResult:
+    missing = [c for c in REQUIRED if c not in cols]
+    if missing:
+        raise LogError(f"{source}: missing column(s) {', '.join(missing)}")
+    n = len(cols["t_s"])
+    full = {}
+    for name, f in COLUMNS:
+        if name in cols:
+            full[name] = np.asarray(cols[name], dtype=float) / f
+        else:
+            full[name] = np.full(n, np.nan)
+    t = full["t_s"]
+    bad = ~np.isfinite(np.column_stack([full[c] for c in REQUIRED]))
+    if bad.any():
+        row = int(np.argmax(bad.any(axis=1)))
+        col = REQUIRED[int(np.argmax(bad[row]))]
+        raise LogError(f"{source}: NaN or non-numeric value in column {col} at data row {row + 1}")
+    if n >= 2 and np.any(np.diff(t) <= 0):
+        row = int(np.argmax(np.diff(t) <= 0)) + 1
+        raise LogError(f"{source}: time is not strictly increasing at data row {row + 1} "
+                       f"(t = {t[row - 1]:g} s then {t[row]:g} s)")
+    x = np.column_stack([full[c] for c, _ in COLUMNS[1:8]])
+    u = np.column_stack([full[c] for c, _ in COLUMNS[8:]])
+    return SimResult(t, x, u, {"source": source})
+
+
+def read_log(path: str | Path) -> SimResult:
+    """Read a CSV or Parquet log written by :meth:`SimResult.save` (or by a rig run).
+
+    A half-written last line of a CSV (a run that crashed while writing) is dropped; any
+    other malformed row is an error naming the row. Missing optional columns (velocities,
+    temperatures) are NaN.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise LogError(f"{path}: no such file")
+    if path.suffix == ".parquet":
+        import pyarrow.parquet as pq
+
+        try:
+            table = pq.read_table(path)
+        except Exception as exc:  # pyarrow raises several types
+            raise LogError(f"{path}: not a readable Parquet file: {exc}") from exc
+        return _from_columns({c: table[c].to_numpy() for c in table.column_names}, str(path))
+    with path.open(newline="") as fh:
+        text = fh.read()
+    lines = text.splitlines()
+    if not lines:
+        raise LogError(f"{path}: empty file")
+    complete_last = text.endswith("\n")
+    rows = list(csv.reader(lines))
+    header = rows[0]
+    body = rows[1:]
+    if body and not complete_last and len(body[-1]) != len(header):
+        body = body[:-1]  # tolerate a truncated final line
+    elif body and not complete_last:
+        try:
+            [float(v) for v in body[-1]]
+        except ValueError:
+            body = body[:-1]
+    data: dict[str, list[float]] = {h: [] for h in header}
+    for i, row in enumerate(body, start=1):
+        if len(row) != len(header):
+            raise LogError(f"{path}: data row {i} has {len(row)} fields, header has {len(header)}")
+        for h, v in zip(header, row, strict=True):
+            try:
+                data[h].append(float(v))
+            except ValueError:
+                raise LogError(f"{path}: non-numeric value {v!r} in column {h} at data row "
+                               f"{i}") from None
+    return _from_columns({h: np.asarray(v) for h, v in data.items()}, str(path))

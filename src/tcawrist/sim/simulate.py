@@ -1,0 +1,110 @@
+"""Open-loop simulation: `simulate(model_or_plant, inputs, duration)`."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from contextlib import nullcontext
+from typing import Any
+
+import numpy as np
+
+from tcawrist.model.wrist import WristModel
+from tcawrist.sim.integrators import IntervalIntegrator, Method
+from tcawrist.sim.plant import SimulatedPlant
+from tcawrist.sim.result import SimResult
+
+__all__ = ["simulate", "sample_inputs"]
+
+Inputs = Callable[[float], Any] | np.ndarray
+
+
+def sample_inputs(inputs: Inputs, n: int, dt: float) -> np.ndarray:
+    """Inputs (W) for ``n`` periods as an (n, 3) array, from a callable or an array."""
+    if callable(inputs):
+        U = np.array([np.asarray(inputs(k * dt), dtype=float).reshape(3) for k in range(n)])
+    else:
+        U = np.asarray(inputs, dtype=float)
+        if U.ndim != 2 or U.shape[1] != 3:
+            raise ValueError(f"inputs must be a callable t -> u or an (n, 3) array, "
+                             f"got shape {U.shape}")
+        if U.shape[0] < n:
+            raise ValueError(f"inputs has {U.shape[0]} rows, the run needs {n} (one per period)")
+        U = U[:n]
+    if not np.all(np.isfinite(U)):
+        raise ValueError("inputs contain NaN or inf")
+    if np.any(U < 0):
+        raise ValueError("inputs must be powers >= 0 W (a TCA can only be heated)")
+    return U
+
+
+def _chunks(n: int, size: int) -> Iterator[tuple[int, int]]:
+    for a in range(0, n, size):
+        yield a, min(n, a + size)
+
+
+def simulate(model_or_plant: WristModel | SimulatedPlant, inputs: Inputs, duration: float,
+             x0: np.ndarray | None = None, dt: float = 0.1, method: Method | str | None = None,
+             progress: bool = False) -> SimResult:
+    """Simulate the wrist open loop with zero-order-hold inputs.
+
+    Parameters
+    ----------
+    model_or_plant
+        A :class:`~tcawrist.model.WristModel` (integrated with the adaptive method unless
+        ``method`` says otherwise) or a :class:`SimulatedPlant` (its integrator is used).
+    inputs
+        A callable ``t -> [P1, P2, P3]`` (W), sampled at the start of each period, or an
+        ``(n, 3)`` array with one row per period.
+    duration
+        Simulated time (s); rounded to whole periods.
+    x0
+        Initial polar state (default: at rest, straight, ambient temperature).
+    dt
+        Control period (s); ignored for a plant (its own ``dt`` is used).
+    method
+        ``"adaptive"`` (CVODES) or ``"rk4"``.
+    progress
+        Show a progress bar.
+
+    Returns
+    -------
+    SimResult
+        ``n + 1`` samples at ``t = 0, dt, ..., n dt`` (the last row repeats the last input).
+    """
+    if isinstance(model_or_plant, SimulatedPlant):
+        model, integ = model_or_plant.model, model_or_plant.integrator
+        if method is not None and Method(method) is not integ.method:
+            integ = IntervalIntegrator(model, integ.dt, method, integ.substeps)
+    elif isinstance(model_or_plant, WristModel):
+        model = model_or_plant
+        integ = IntervalIntegrator(model, dt, method or Method.ADAPTIVE)
+    else:
+        raise TypeError(f"expected a WristModel or SimulatedPlant, got {type(model_or_plant)}")
+    dt = integ.dt
+    if not duration > 0:
+        raise ValueError(f"duration must be > 0 s, got {duration}")
+    n = int(round(duration / dt))
+    U = sample_inputs(inputs, n, dt)
+    x0 = model.rest_state() if x0 is None else np.asarray(x0, dtype=float)
+    xi = model.to_internal(x0)
+    chunk = 250
+    out = [xi[None, :]]
+    bar: Any = nullcontext()
+    if progress:
+        from tcawrist.cli.progress import make_progress
+
+        bar = make_progress()
+    with bar as pb:
+        task = pb.add_task("simulating", total=n * dt) if progress else None
+        for a, b in _chunks(n, chunk):
+            X = integ.run(out[-1][-1], U[a:b])
+            out.append(X)
+            if progress:
+                pb.update(task, completed=b * dt)
+    Xi = np.vstack(out)
+    X = model.to_polar(Xi)
+    t = dt * np.arange(n + 1)
+    Uall = np.vstack([U, U[-1:]])
+    meta = {"params": model.params.name, "model": repr(model), "method": integ.method.value,
+            "dt_s": dt}
+    return SimResult(t, X, Uall, meta)
