@@ -9,7 +9,7 @@ in a :class:`StepRecord`.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -17,7 +17,7 @@ import numpy as np
 __all__ = ["Controller", "StepRecord", "Status", "Reference"]
 
 
-class Status(str, Enum):
+class Status(StrEnum):
     """Outcome of one controller call."""
 
     OK = "ok"

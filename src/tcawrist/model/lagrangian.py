@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 from typing import Any
 
 import casadi as ca
@@ -29,21 +29,21 @@ __all__ = [
 ]
 
 
-class Coords(str, Enum):
+class Coords(StrEnum):
     """Generalized coordinates of the Lagrangian."""
 
     TILT = "tilt"
     POLAR = "polar"
 
 
-class Links(str, Enum):
+class Links(StrEnum):
     """Joint-angle relations of the three supporting legs."""
 
     DERIVED = "derived"  #: decomposition of the plate rotation onto the leg's joint axes
     PAPER = "paper"  #: Eqs. (delta_1, delta_2) as printed; polar coordinates only
 
 
-class Plate(str, Enum):
+class Plate(StrEnum):
     """End-plate kinetic energy."""
 
     DERIVED = "derived"  #: from the plate pose ^oT_e (thin disc of radius r)

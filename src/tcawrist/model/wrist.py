@@ -76,9 +76,10 @@ def _functions(variant: Variant) -> dict[str, ca.Function]:
     s = symbolic(variant)
     e, p = s.expr, s.pvec
     opts = {"cse": True}
-    t, z, q0 = ca.SX.sym("t"), ca.SX(0, 1), ca.SX(0, 1)
+    t, z = ca.SX.sym("t"), ca.SX(0, 1)
+    outs = [e.xdot] + [z] * (len(ca.dyn_out()) - 1)  # (ode, alg, quad[, zero]) by version
     dae = ca.Function(f"wrist_dae_{variant.tag}", [t, e.x, ca.SX.sym("z", 0), p, e.u],
-                      [e.xdot, z, q0, q0], ca.dyn_in(), ca.dyn_out(), opts)
+                      outs, ca.dyn_in(), ca.dyn_out(), opts)
     h = ca.SX.sym("h")
     f = ca.Function("f", [e.x, e.u, p], [e.xdot], opts)
     k1 = f(e.x, e.u, p)

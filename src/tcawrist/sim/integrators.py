@@ -12,7 +12,7 @@ input constant over each control period.
 
 from __future__ import annotations
 
-from enum import Enum
+from enum import StrEnum
 from functools import cache
 
 import casadi as ca
@@ -20,10 +20,14 @@ import numpy as np
 
 from tcawrist.model.wrist import WristModel
 
-__all__ = ["Method", "IntervalIntegrator"]
+__all__ = ["Method", "IntervalIntegrator", "IntegrationError"]
 
 
-class Method(str, Enum):
+class IntegrationError(RuntimeError):
+    """The integrator could not advance the state (NaN, stall, step budget exhausted)."""
+
+
+class Method(StrEnum):
     """Integration method."""
 
     ADAPTIVE = "adaptive"
@@ -66,16 +70,26 @@ class IntervalIntegrator:
             raise ValueError(f"substeps must be >= 1, got {substeps}")
         self.model, self.dt, self.method = model, float(dt), Method(method)
         self.substeps, self.rtol, self.atol = int(substeps), rtol, atol
-        self._grid_cache: dict[int, ca.Function] = {}
+        self._grid_cache: dict[int | str, ca.Function] = {}
 
     def _opts(self) -> dict:
         return {"abstol": self.atol, "reltol": self.rtol, "max_num_steps": 100000}
 
     def _adaptive(self, n: int) -> ca.Function:
+        """CVODES restarted at every period boundary (exact zero-order hold), mapped n times.
+
+        One integrator over the whole output grid would step across the input
+        discontinuities and lose ~1e-4 °C per period; restarting costs ~0.5 ms per period.
+        """
         if n not in self._grid_cache:
-            grid = self.dt * np.arange(1, n + 1)
-            self._grid_cache[n] = ca.integrator("F", "cvodes", self.model.dae, 0.0, grid,
-                                                self._opts())
+            if "one" not in self._grid_cache:
+                F = ca.integrator("F", "cvodes", self.model.dae, 0.0, self.dt, self._opts())
+                X, U = ca.MX.sym("x", 7), ca.MX.sym("u", 3)
+                P = ca.MX.sym("p", self.model.p.size)
+                self._grid_cache["one"] = ca.Function("period", [X, U, P],
+                                                      [F(x0=X, u=U, p=P)["xf"]])
+            one = self._grid_cache["one"]
+            self._grid_cache[n] = one if n == 1 else one.mapaccum(n)
         return self._grid_cache[n]
 
     def run(self, xi0: np.ndarray, U: np.ndarray) -> np.ndarray:
@@ -98,14 +112,24 @@ class IntervalIntegrator:
         if n == 0:
             return np.zeros((0, 7))
         if self.method is Method.ADAPTIVE:
-            out = self._adaptive(n)(x0=xi0, u=U.T, p=self.model.p)["xf"]
+            try:
+                out = self._adaptive(n)(xi0, U.T, self.model.p)
+            except RuntimeError as exc:
+                msg = str(exc)
+                flag = next((w for w in msg.replace('"', " ").split() if w.startswith("CV_")),
+                            "solver error")
+                where = msg[msg.find("At t ="):].split(",")[0] if "At t =" in msg else ""
+                raise IntegrationError(
+                    f"adaptive integrator failed ({flag}{'; ' + where if where else ''} "
+                    f"into a {n}-period run): the model is ill-posed there or too stiff; "
+                    "the printed ('paper') variant stalls near theta = 0") from None
         else:
             run = _rk4_run(self.model.rk4_step, self.substeps, n)
             out = run(xi0, U.T, self.model.p, self.dt / self.substeps)
         X = np.asarray(out, dtype=float).T.reshape(n, 7)
         if not np.all(np.isfinite(X)):
             bad = int(np.argmax(~np.all(np.isfinite(X), axis=1)))
-            raise FloatingPointError(f"integration produced NaN/inf in period {bad}")
+            raise IntegrationError(f"integration produced NaN/inf in period {bad}")
         return X
 
     def step(self, xi: np.ndarray, u: np.ndarray) -> np.ndarray:
