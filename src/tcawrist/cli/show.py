@@ -1,0 +1,118 @@
+"""``tcawrist show``: draw a wrist pose (PNG/PDF/SVG) or animate a logged run (GIF).
+
+Registered on the main app by :func:`register`; matplotlib is imported inside the command,
+so ``tcawrist --help`` stays instant.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, NoReturn
+
+import typer
+
+__all__ = ["register", "show", "THETA_MAX_DEG"]
+
+#: Largest bending angle the command draws (degrees).
+THETA_MAX_DEG = 90.0
+_IMAGE_SUFFIXES = (".png", ".pdf", ".svg")
+_LOG_SUFFIXES = (".csv", ".parquet")
+
+
+def _fail(msg: str) -> NoReturn:
+    typer.secho(f"error: {msg}", fg=typer.colors.RED, err=True)
+    raise typer.Exit(2)
+
+
+def show(
+    theta: Annotated[float | None, typer.Option(
+        "--theta", help="Bending angle in degrees, 0-90 (default 0).")] = None,
+    phi: Annotated[float | None, typer.Option(
+        "--phi", help="Bending direction in degrees from x_o; TCA 1 sits at 90, TCA 2 at "
+        "210, TCA 3 at 330 (default 0).")] = None,
+    params: Annotated[str, typer.Option(
+        "--params", help="Preset (paper, twin) or TOML file: the geometry drawn.")] = "paper",
+    out: Annotated[Path | None, typer.Option(
+        "--out", help="Image of the pose: .png, .pdf or .svg (default wrist.png).")] = None,
+    log: Annotated[Path | None, typer.Option(
+        "--log", help="Animate this logged run (.csv or .parquet) instead of one pose.")] = None,
+    gif: Annotated[Path | None, typer.Option(
+        "--gif", help="Animation output with --log, ending in .gif (default: the log's name "
+        "with .gif).")] = None,
+    fps: Annotated[float, typer.Option("--fps", help="Animation frames per second.")] = 10.0,
+    max_frames: Annotated[int, typer.Option(
+        "--max-frames", help="Largest number of animation frames; longer runs are "
+        "subsampled evenly.")] = 200,
+) -> None:
+    """Draw the wrist at a pose (--theta/--phi in degrees) or animate a logged run (--log)."""
+    from tcawrist import params as params_mod
+
+    if log is None:
+        if gif is not None:
+            _fail("--gif needs --log (the run to animate)")
+        theta_deg = 0.0 if theta is None else theta
+        phi_deg = 0.0 if phi is None else phi
+        if not math.isfinite(theta_deg) or not 0.0 <= theta_deg <= THETA_MAX_DEG:
+            _fail(f"--theta: {theta_deg:g}° is outside [0, {THETA_MAX_DEG:g}]° "
+                  "(the bending angle, in degrees)")
+        if not math.isfinite(phi_deg):
+            _fail(f"--phi: {phi_deg:g} is not a finite angle in degrees")
+        target = Path("wrist.png") if out is None else out
+        if target.suffix.lower() not in _IMAGE_SUFFIXES:
+            _fail(f"--out: {target} must end in {', '.join(_IMAGE_SUFFIXES)}")
+        if not target.parent.is_dir():
+            _fail(f"--out: folder {target.parent} does not exist")
+    else:
+        if theta is not None or phi is not None:
+            _fail("--theta/--phi draw one pose; they cannot be combined with --log")
+        if out is not None:
+            _fail("--out names a pose image; with --log the animation goes to --gif")
+        if log.suffix.lower() not in _LOG_SUFFIXES:
+            _fail(f"--log: {log} must end in {' or '.join(_LOG_SUFFIXES)}")
+        if not log.is_file():
+            _fail(f"--log: no such file {log}")
+        target = log.with_suffix(".gif") if gif is None else gif
+        if target.suffix.lower() != ".gif":
+            _fail(f"--gif: {target} must end in .gif")
+        if not target.parent.is_dir():
+            _fail(f"--gif: folder {target.parent} does not exist")
+        if not (math.isfinite(fps) and fps > 0):
+            _fail(f"--fps: must be > 0, got {fps:g}")
+        if max_frames < 1:
+            _fail(f"--max-frames: must be >= 1, got {max_frames}")
+
+    try:
+        p = params_mod.load(params)
+    except params_mod.ParameterError as exc:
+        _fail(f"--params: {exc}")
+
+    if log is None:
+        from tcawrist.viz.wrist3d import render_pose
+
+        written = render_pose(p, math.radians(theta_deg), math.radians(phi_deg), target)
+        typer.echo(f"wrote {written} (theta = {theta_deg:g} deg, phi = {phi_deg:g} deg, "
+                   f"params '{p.name}')")
+        return
+
+    from tcawrist.sim.result import LogError, read_log
+    from tcawrist.viz.animate import animate_log, frame_indices
+
+    try:
+        result = read_log(log)
+    except LogError as exc:
+        _fail(f"--log: {exc}")
+    if len(result.t) == 0:
+        _fail(f"--log: {log} has no data rows")
+    lo, hi = (math.degrees(float(f(result.theta))) for f in (min, max))
+    if lo < 0.0 or hi >= 180.0:
+        _fail(f"--log: {log} has theta from {lo:g}° to {hi:g}°, outside [0, 180)°")
+    n = len(frame_indices(len(result.t), max_frames))
+    written = animate_log(p, result, target, fps=fps, max_frames=max_frames)
+    typer.echo(f"wrote {written} ({n} frames of {len(result.t)} samples, "
+               f"t = {result.t[0]:g}-{result.t[-1]:g} s)")
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``show`` command to ``app``."""
+    app.command("show")(show)
