@@ -20,7 +20,7 @@
 #define PROTO_MAX_ENCODED (PROTO_MAX_BODY + (PROTO_MAX_BODY + 253u) / 254u)     /* 103 */
 #define PROTO_MAX_FRAME (PROTO_MAX_ENCODED + 1u)                                 /* 104 */
 #define PROTO_MAX_CHANNELS 16u
-#define PROTO_TELEMETRY_FIXED 48u
+#define PROTO_TELEMETRY_FIXED 47u /* bytes before the channel count */
 
 enum proto_type {
     PROTO_HELLO = 0x01,

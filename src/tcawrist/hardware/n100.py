@@ -97,8 +97,17 @@ class N100Imu:
 
     def to_payload(self) -> bytes:
         """Pack the 56-byte little-endian payload."""
-        vals = _f32("IMU", (*self.gyro, *self.accel, *self.mag, self.temperature,
-                            self.pressure, self.pressure_temperature))
+        vals = _f32(
+            "IMU",
+            (
+                *self.gyro,
+                *self.accel,
+                *self.mag,
+                self.temperature,
+                self.pressure,
+                self.pressure_temperature,
+            ),
+        )
         if len(vals) != 12:
             raise N100Error(f"IMU needs 3+3+3+3 floats, got {len(vals)}")
         return _IMU.pack(*vals, self.timestamp_us)
@@ -107,8 +116,16 @@ class N100Imu:
     def from_payload(cls, payload: bytes, seq: int) -> N100Imu:
         """Unpack a 56-byte payload."""
         v = _IMU.unpack(payload)
-        return cls(gyro=v[0:3], accel=v[3:6], mag=v[6:9], temperature=v[9], pressure=v[10],
-                   pressure_temperature=v[11], timestamp_us=v[12], seq=seq)
+        return cls(
+            gyro=v[0:3],
+            accel=v[3:6],
+            mag=v[6:9],
+            temperature=v[9],
+            pressure=v[10],
+            pressure_temperature=v[11],
+            timestamp_us=v[12],
+            seq=seq,
+        )
 
 
 @dataclass(frozen=True)
@@ -142,8 +159,18 @@ class N100Ahrs:
 
     def to_payload(self) -> bytes:
         """Pack the 48-byte little-endian payload."""
-        vals = _f32("AHRS", (self.roll_speed, self.pitch_speed, self.heading_speed, self.roll,
-                             self.pitch, self.heading, *self.quaternion))
+        vals = _f32(
+            "AHRS",
+            (
+                self.roll_speed,
+                self.pitch_speed,
+                self.heading_speed,
+                self.roll,
+                self.pitch,
+                self.heading,
+                *self.quaternion,
+            ),
+        )
         if len(vals) != 10:
             raise N100Error(f"AHRS needs 6+4 floats, got {len(vals)}")
         return _AHRS.pack(*vals, self.timestamp_us)
@@ -152,14 +179,24 @@ class N100Ahrs:
     def from_payload(cls, payload: bytes, seq: int) -> N100Ahrs:
         """Unpack a 48-byte payload."""
         v = _AHRS.unpack(payload)
-        return cls(roll_speed=v[0], pitch_speed=v[1], heading_speed=v[2], roll=v[3],
-                   pitch=v[4], heading=v[5], quaternion=v[6:10], timestamp_us=v[10], seq=seq)
+        return cls(
+            roll_speed=v[0],
+            pitch_speed=v[1],
+            heading_speed=v[2],
+            roll=v[3],
+            pitch=v[4],
+            heading=v[5],
+            quaternion=v[6:10],
+            timestamp_us=v[10],
+            seq=seq,
+        )
 
 
 N100Frame: TypeAlias = N100Imu | N100Ahrs
 _PAYLOAD_LEN = {N100Type.IMU: _IMU.size, N100Type.AHRS: _AHRS.size}
 _CLASSES: dict[int, type[N100Imu] | type[N100Ahrs]] = {
-    N100Type.IMU: N100Imu, N100Type.AHRS: N100Ahrs,
+    N100Type.IMU: N100Imu,
+    N100Type.AHRS: N100Ahrs,
 }
 
 
@@ -186,8 +223,12 @@ def build_frame(frame_type: int, payload: bytes, seq: int = 0) -> bytes:
         raise N100Error(f"payload too long: {len(payload)} > 255 bytes")
     head = bytes((FRAME_HEADER, frame_type, len(payload), seq))
     crc16 = crc16_xmodem(payload)
-    return (head + bytes((crc8_maxim(head), crc16 >> 8, crc16 & 0xFF)) + bytes(payload)
-            + bytes((FRAME_END,)))
+    return (
+        head
+        + bytes((crc8_maxim(head), crc16 >> 8, crc16 & 0xFF))
+        + bytes(payload)
+        + bytes((FRAME_END,))
+    )
 
 
 def encode_n100(msg: N100Frame) -> bytes:
@@ -226,8 +267,9 @@ class N100Parser:
     @property
     def frames_rejected(self) -> int:
         """Total candidate frames rejected for any reason."""
-        return self.header_crc_errors + self.payload_crc_errors + self.end_errors + \
-            self.length_errors
+        return (
+            self.header_crc_errors + self.payload_crc_errors + self.end_errors + self.length_errors
+        )
 
     def feed(self, data: bytes | bytearray | memoryview) -> list[N100Frame]:
         """Consume bytes and return the complete, valid IMU/AHRS frames among them.
@@ -256,7 +298,7 @@ class N100Parser:
             if n - j < HEADER_SIZE:
                 keep = j
                 break
-            if crc8_maxim(buf[j:j + 4]) != buf[j + 4]:
+            if crc8_maxim(buf[j : j + 4]) != buf[j + 4]:
                 self.header_crc_errors += 1
                 i = j + 1
                 continue
@@ -274,7 +316,7 @@ class N100Parser:
                 self.end_errors += 1
                 i = j + 1
                 continue
-            payload = bytes(buf[j + HEADER_SIZE:j + HEADER_SIZE + length])
+            payload = bytes(buf[j + HEADER_SIZE : j + HEADER_SIZE + length])
             if crc16_xmodem(payload) != (buf[j + 5] << 8 | buf[j + 6]):
                 self.payload_crc_errors += 1
                 i = j + 1

@@ -333,17 +333,29 @@ class HelloReply(_Base):
                 f"firmware_version needs 3 parts, got {len(self.firmware_version)}",
                 NakCode.BAD_VALUE,
             )
-        for name, v in (("protocol_version", self.protocol_version),
-                        ("n_channels", self.n_channels), ("reset_cause", int(self.reset_cause))):
+        for name, v in (
+            ("protocol_version", self.protocol_version),
+            ("n_channels", self.n_channels),
+            ("reset_cause", int(self.reset_cause)),
+        ):
             _check_u8(name, v)
         for i, v in enumerate(self.firmware_version):
             _check_u8(f"firmware_version[{i}]", v)
-        for name, v in (("max_duty", self.max_duty), ("cmd_timeout_ms", self.cmd_timeout_ms),
-                        ("telemetry_period_ms", self.telemetry_period_ms)):
+        for name, v in (
+            ("max_duty", self.max_duty),
+            ("cmd_timeout_ms", self.cmd_timeout_ms),
+            ("telemetry_period_ms", self.telemetry_period_ms),
+        ):
             _check_u16(name, v)
-        return _HELLO_REPLY.pack(self.protocol_version, *self.firmware_version, self.n_channels,
-                                 self.max_duty, self.cmd_timeout_ms, self.telemetry_period_ms,
-                                 int(self.reset_cause))
+        return _HELLO_REPLY.pack(
+            self.protocol_version,
+            *self.firmware_version,
+            self.n_channels,
+            self.max_duty,
+            self.cmd_timeout_ms,
+            self.telemetry_period_ms,
+            int(self.reset_cause),
+        )
 
     @classmethod
     def unpack_payload(cls, payload: bytes, seq: int) -> _Base:
@@ -353,9 +365,16 @@ class HelloReply(_Base):
                 NakCode.BAD_LENGTH,
             )
         pv, fa, fb, fc, n, cap, tmo, per, rc = _HELLO_REPLY.unpack(payload)
-        return cls(protocol_version=pv, firmware_version=(fa, fb, fc), n_channels=n,
-                   max_duty=cap, cmd_timeout_ms=tmo, telemetry_period_ms=per,
-                   reset_cause=ResetCause(rc), seq=seq)
+        return cls(
+            protocol_version=pv,
+            firmware_version=(fa, fb, fc),
+            n_channels=n,
+            max_duty=cap,
+            cmd_timeout_ms=tmo,
+            telemetry_period_ms=per,
+            reset_cause=ResetCause(rc),
+            seq=seq,
+        )
 
 
 @dataclass(frozen=True)
@@ -394,8 +413,11 @@ class Nak(_Base):
     seq: int = 0
 
     def pack_payload(self) -> bytes:
-        for name, v in (("nak_seq", self.nak_seq), ("nak_type", int(self.nak_type)),
-                        ("code", int(self.code))):
+        for name, v in (
+            ("nak_seq", self.nak_seq),
+            ("nak_type", int(self.nak_type)),
+            ("code", int(self.code)),
+        ):
             _check_u8(name, v)
         return bytes((self.nak_seq, int(self.nak_type), int(self.code)))
 
@@ -471,12 +493,20 @@ class Telemetry(_Base):
                 NakCode.BAD_VALUE,
             )
         try:
-            head = _TELEMETRY.pack(self.time_ms, int(self.faults), self.last_rx_seq,
-                                   self.rx_rejected, self.imu_age_ms, self.imu_timestamp_us,
-                                   *self.quaternion, *self.euler)
+            head = _TELEMETRY.pack(
+                self.time_ms,
+                int(self.faults),
+                self.last_rx_seq,
+                self.rx_rejected,
+                self.imu_age_ms,
+                self.imu_timestamp_us,
+                *self.quaternion,
+                *self.euler,
+            )
         except OverflowError as exc:
-            raise ProtocolError(f"telemetry float out of float32 range: {exc}",
-                                NakCode.BAD_VALUE) from exc
+            raise ProtocolError(
+                f"telemetry float out of float32 range: {exc}", NakCode.BAD_VALUE
+            ) from exc
         return head + _pack_channels("TELEMETRY.duties", self.duties)
 
     @classmethod
@@ -488,21 +518,48 @@ class Telemetry(_Base):
             )
         t, faults, rxs, rej, age, ts, qw, qx, qy, qz, r, p, h = _TELEMETRY.unpack_from(payload)
         duties = _unpack_channels("TELEMETRY", payload, _TELEMETRY.size)
-        return cls(time_ms=t, faults=FaultFlag(faults), last_rx_seq=rxs, rx_rejected=rej,
-                   imu_age_ms=age, imu_timestamp_us=ts, quaternion=(qw, qx, qy, qz),
-                   euler=(r, p, h), duties=duties, seq=seq)
+        return cls(
+            time_ms=t,
+            faults=FaultFlag(faults),
+            last_rx_seq=rxs,
+            rx_rejected=rej,
+            imu_age_ms=age,
+            imu_timestamp_us=ts,
+            quaternion=(qw, qx, qy, qz),
+            euler=(r, p, h),
+            duties=duties,
+            seq=seq,
+        )
 
 
 Message: TypeAlias = (
-    Hello | SetPowers | Heartbeat | Stop | ClearFaults | SetCaps
-    | HelloReply | Ack | Telemetry | Nak
+    Hello
+    | SetPowers
+    | Heartbeat
+    | Stop
+    | ClearFaults
+    | SetCaps
+    | HelloReply
+    | Ack
+    | Telemetry
+    | Nak
 )
 """Union of all message dataclasses."""
 
 _BY_TYPE: dict[int, type[_Base]] = {
     cls.TYPE: cls
-    for cls in (Hello, SetPowers, Heartbeat, Stop, ClearFaults, SetCaps,
-                HelloReply, Ack, Telemetry, Nak)
+    for cls in (
+        Hello,
+        SetPowers,
+        Heartbeat,
+        Stop,
+        ClearFaults,
+        SetCaps,
+        HelloReply,
+        Ack,
+        Telemetry,
+        Nak,
+    )
 }
 _VERSIONLESS = frozenset({MsgType.HELLO, MsgType.HELLO_REPLY})
 
@@ -566,7 +623,7 @@ def cobs_decode(data: bytes) -> bytes:
                 f"COBS block at offset {i} overruns frame: needs {end} > {n} bytes",
                 NakCode.BAD_FRAMING,
             )
-        chunk = data[i + 1:end]
+        chunk = data[i + 1 : end]
         if 0 in chunk:
             raise ProtocolError("zero byte inside COBS block", NakCode.BAD_FRAMING)
         out += chunk
@@ -623,15 +680,17 @@ def decode_body(body: bytes) -> Message:
     """
     n = len(body)
     if n < HEADER_SIZE + CRC_SIZE:
-        raise ProtocolError(f"frame too short: {n} < {HEADER_SIZE + CRC_SIZE} bytes",
-                            NakCode.BAD_LENGTH)
+        raise ProtocolError(
+            f"frame too short: {n} < {HEADER_SIZE + CRC_SIZE} bytes", NakCode.BAD_LENGTH
+        )
     if n > MAX_BODY:
         raise ProtocolError(f"frame too long: {n} > {MAX_BODY} bytes", NakCode.FRAME_TOO_LONG)
     crc_rx = body[-2] | (body[-1] << 8)
     crc_calc = crc16_ccitt_false(body[:-2])
     if crc_rx != crc_calc:
-        raise ProtocolError(f"CRC mismatch: got 0x{crc_rx:04X}, computed 0x{crc_calc:04X}",
-                            NakCode.BAD_CRC)
+        raise ProtocolError(
+            f"CRC mismatch: got 0x{crc_rx:04X}, computed 0x{crc_calc:04X}", NakCode.BAD_CRC
+        )
     version, mtype, seq, length = body[0], body[1], body[2], body[3]
     if length != n - HEADER_SIZE - CRC_SIZE:
         raise ProtocolError(
@@ -658,8 +717,9 @@ def decode_frame(frame: bytes) -> Message:
         If the frame is too long, badly stuffed or fails any body check.
     """
     if len(frame) > MAX_ENCODED:
-        raise ProtocolError(f"frame too long: {len(frame)} > {MAX_ENCODED} bytes",
-                            NakCode.FRAME_TOO_LONG)
+        raise ProtocolError(
+            f"frame too long: {len(frame)} > {MAX_ENCODED} bytes", NakCode.FRAME_TOO_LONG
+        )
     return decode_body(cobs_decode(frame))
 
 
@@ -745,8 +805,9 @@ class Decoder:
             return
         if self._overflow:
             self._overflow = False
-            self._reject(ProtocolError(f"frame too long: > {MAX_ENCODED} bytes",
-                                       NakCode.FRAME_TOO_LONG))
+            self._reject(
+                ProtocolError(f"frame too long: > {MAX_ENCODED} bytes", NakCode.FRAME_TOO_LONG)
+            )
             return
         if not self._buf:
             return  # idle delimiter

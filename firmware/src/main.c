@@ -1,0 +1,429 @@
+/* tcawrist firmware for the Arduino Mega2560 (ATmega2560 @ 16 MHz), avr-libc only.
+ *
+ * USART0  host link, COBS-framed protocol (docs/protocol.md), HOST_BAUD 8N1
+ * USART1  Wheeltec N100 IMU, FDILink frames, IMU_BAUD 8N1 (RX1 = D19)
+ * Timer0  1 ms tick
+ * Timer1/3/4/5  phase-correct PWM on OCnA/B/C = 12 channels:
+ *   ch 0..2  OC1A/B/C  PB5/PB6/PB7  D11/D12/D13
+ *   ch 3..5  OC3A/B/C  PE3/PE4/PE5  D5/D2/D3
+ *   ch 6..8  OC4A/B/C  PH3/PH4/PH5  D6/D7/D8
+ *   ch 9..11 OC5A/B/C  PL3/PL4/PL5  D46/D45/D44
+ *
+ * Safety: outputs are zero at boot, on STOP, on HELLO, on any rejected host frame
+ * or RX overflow, and when the command watchdog (CMD_TIMEOUT_MS) expires; every
+ * duty is clamped to its channel cap (<= HARD_DUTY_CAP); the hardware watchdog
+ * (120 ms) resets the MCU if the main loop stalls.
+ */
+#include "config.h"
+
+#include <avr/interrupt.h>
+#include <avr/io.h>
+#include <avr/wdt.h>
+#include <string.h>
+#include <util/atomic.h>
+
+#include "n100.h"
+#include "proto.h"
+
+/* ---- baud-rate arithmetic, checked at compile time ---------------------- */
+
+#define UBRR_U2X(baud) (((F_CPU) + 4UL * (baud)) / (8UL * (baud)) - 1UL)
+#define BAUD_ACTUAL(baud) ((F_CPU) / (8UL * (UBRR_U2X(baud) + 1UL)))
+#define BAUD_ERR_PERMILLE(baud) \
+    ((BAUD_ACTUAL(baud) > (baud) ? BAUD_ACTUAL(baud) - (baud) \
+                                 : (baud) - BAUD_ACTUAL(baud)) * 1000UL / (baud))
+
+#if BAUD_ERR_PERMILLE(HOST_BAUD) > MAX_BAUD_ERROR_PERMILLE
+#error "HOST_BAUD cannot be generated accurately from F_CPU"
+#endif
+#if BAUD_ERR_PERMILLE(IMU_BAUD) > MAX_BAUD_ERROR_PERMILLE
+#error "IMU_BAUD cannot be generated accurately from F_CPU (921600/460800 are +8.5 % at 16 MHz)"
+#endif
+#if N_CHANNELS > PROTO_MAX_CHANNELS
+#error "N_CHANNELS exceeds the protocol limit"
+#endif
+
+#define LATCHED_FAULTS (0xFFFFu & ~FAULT_IMU_STALE)
+
+/* ---- reset cause, captured before anything else runs -------------------- */
+
+uint8_t mcusr_mirror __attribute__((section(".noinit")));
+void early_init(void) __attribute__((naked, used, section(".init3")));
+void early_init(void)
+{
+    mcusr_mirror = MCUSR;
+    MCUSR = 0;
+    wdt_disable(); /* a watchdog reset leaves the WDT running */
+}
+
+/* ---- ring buffers ------------------------------------------------------- */
+
+typedef struct {
+    volatile uint8_t head, tail; /* 256-entry buffers: uint8_t wraps for free */
+    uint8_t data[256];
+} ring_t;
+
+static ring_t rx0, tx0, rx1;
+static volatile uint8_t rx_overflow;
+static volatile uint32_t ms_ticks;
+
+ISR(TIMER0_COMPA_vect)
+{
+    ms_ticks++;
+}
+
+ISR(USART0_RX_vect)
+{
+    uint8_t st = UCSR0A, b = UDR0;
+    uint8_t next = (uint8_t)(rx0.head + 1);
+    if ((st & _BV(DOR0)) || next == rx0.tail) {
+        rx_overflow = 1;
+        if (next == rx0.tail)
+            return;
+    }
+    rx0.data[rx0.head] = b;
+    rx0.head = next;
+}
+
+ISR(USART1_RX_vect)
+{
+    uint8_t b = UDR1;
+    uint8_t next = (uint8_t)(rx1.head + 1);
+    if (next == rx1.tail)
+        return; /* IMU bytes lost: the FDILink CRCs reject the broken frame */
+    rx1.data[rx1.head] = b;
+    rx1.head = next;
+}
+
+ISR(USART0_UDRE_vect)
+{
+    if (tx0.tail == tx0.head) {
+        UCSR0B &= (uint8_t)~_BV(UDRIE0);
+        return;
+    }
+    UDR0 = tx0.data[tx0.tail];
+    tx0.tail++;
+}
+
+static uint32_t millis(void)
+{
+    uint32_t t;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { t = ms_ticks; }
+    return t;
+}
+
+/* Queue a whole frame or nothing (a dropped telemetry frame is harmless). */
+static uint8_t tx_frame(const uint8_t *p, uint8_t n)
+{
+    uint8_t used = (uint8_t)(tx0.head - tx0.tail);
+    if ((uint16_t)used + n > 255u)
+        return 0;
+    for (uint8_t i = 0; i < n; i++) {
+        tx0.data[tx0.head] = p[i];
+        tx0.head++;
+    }
+    UCSR0B |= _BV(UDRIE0);
+    return 1;
+}
+
+/* ---- PWM outputs -------------------------------------------------------- */
+
+static volatile uint16_t *const OCR[N_CHANNELS] = {
+    &OCR1A, &OCR1B, &OCR1C, &OCR3A, &OCR3B, &OCR3C,
+    &OCR4A, &OCR4B, &OCR4C, &OCR5A, &OCR5B, &OCR5C,
+};
+
+static uint16_t duty[N_CHANNELS]; /* applied (after capping), 0..65535 */
+static uint16_t cap[N_CHANNELS];
+static uint16_t faults;
+static uint8_t armed;
+static uint32_t last_cmd_ms;
+
+static void apply(uint8_t ch, uint16_t d)
+{
+    duty[ch] = d;
+    /* phase-correct PWM: OCR = 0 is constantly low, OCR = TOP constantly high */
+    *OCR[ch] = (uint16_t)(((uint32_t)d * PWM_TOP + 32767UL) / 65535UL);
+}
+
+static void outputs_zero(void)
+{
+    for (uint8_t i = 0; i < N_CHANNELS; i++)
+        apply(i, 0);
+    armed = 0;
+}
+
+static void pwm_init(void)
+{
+    /* pins low and outputs before the timers drive them */
+    PORTB &= (uint8_t)~(_BV(PB5) | _BV(PB6) | _BV(PB7));
+    PORTE &= (uint8_t)~(_BV(PE3) | _BV(PE4) | _BV(PE5));
+    PORTH &= (uint8_t)~(_BV(PH3) | _BV(PH4) | _BV(PH5));
+    PORTL &= (uint8_t)~(_BV(PL3) | _BV(PL4) | _BV(PL5));
+    for (uint8_t i = 0; i < N_CHANNELS; i++)
+        *OCR[i] = 0;
+    const uint8_t coms = _BV(COM1A1) | _BV(COM1B1) | _BV(COM1C1) | _BV(WGM11);
+    const uint8_t clk = _BV(WGM13) | _BV(CS11); /* mode 10, clk/8 */
+    ICR1 = PWM_TOP;
+    ICR3 = PWM_TOP;
+    ICR4 = PWM_TOP;
+    ICR5 = PWM_TOP;
+    TCCR1A = coms;
+    TCCR3A = coms;
+    TCCR4A = coms;
+    TCCR5A = coms;
+    TCCR1B = clk;
+    TCCR3B = clk;
+    TCCR4B = clk;
+    TCCR5B = clk;
+    DDRB |= _BV(PB5) | _BV(PB6) | _BV(PB7);
+    DDRE |= _BV(PE3) | _BV(PE4) | _BV(PE5);
+    DDRH |= _BV(PH3) | _BV(PH4) | _BV(PH5);
+    DDRL |= _BV(PL3) | _BV(PL4) | _BV(PL5);
+}
+
+static void hw_init(void)
+{
+    pwm_init();
+    /* Timer0: CTC, clk/64, 250 counts = 1 ms */
+    TCCR0A = _BV(WGM01);
+    TCCR0B = _BV(CS01) | _BV(CS00);
+    OCR0A = (uint8_t)(F_CPU / 64UL / 1000UL - 1UL);
+    TIMSK0 = _BV(OCIE0A);
+    /* USART0: host */
+    UBRR0 = (uint16_t)UBRR_U2X(HOST_BAUD);
+    UCSR0A = _BV(U2X0);
+    UCSR0C = _BV(UCSZ01) | _BV(UCSZ00);
+    UCSR0B = _BV(RXEN0) | _BV(TXEN0) | _BV(RXCIE0);
+    /* USART1: N100 (receive only is enough; TX enabled for configuration) */
+    UBRR1 = (uint16_t)UBRR_U2X(IMU_BAUD);
+    UCSR1A = _BV(U2X1);
+    UCSR1C = _BV(UCSZ11) | _BV(UCSZ10);
+    UCSR1B = _BV(RXEN1) | _BV(TXEN1) | _BV(RXCIE1);
+}
+
+/* ---- IMU state ------------------------------------------------------------ */
+
+static n100_parser_t imu;
+static n100_ahrs_t imu_last;
+static uint8_t imu_valid;
+static uint32_t imu_last_ms;
+static uint32_t imu_rejected_seen;
+
+static void on_imu(const n100_frame_t *f, void *ctx)
+{
+    (void)ctx;
+    if (f->type != N100_TYPE_AHRS)
+        return;
+    imu_last = f->u.ahrs;
+    imu_valid = 1;
+    imu_last_ms = millis();
+}
+
+/* ---- host messages -------------------------------------------------------- */
+
+static proto_decoder_t dec;
+static uint8_t tx_seq, last_rx_seq;
+
+static void send(proto_msg_t *m)
+{
+    uint8_t buf[PROTO_MAX_FRAME];
+    m->version = PROTO_VERSION;
+    m->seq = tx_seq;
+    uint8_t n = (uint8_t)proto_encode(m, buf, sizeof buf);
+    if (n && tx_frame(buf, n))
+        tx_seq++;
+}
+
+static void send_hello_reply(void)
+{
+    proto_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_HELLO_REPLY;
+    m.u.hello_reply.protocol_version = PROTO_VERSION;
+    m.u.hello_reply.fw[0] = FW_VERSION_MAJOR;
+    m.u.hello_reply.fw[1] = FW_VERSION_MINOR;
+    m.u.hello_reply.fw[2] = FW_VERSION_PATCH;
+    m.u.hello_reply.n_channels = N_CHANNELS;
+    m.u.hello_reply.max_duty = HARD_DUTY_CAP;
+    m.u.hello_reply.cmd_timeout_ms = CMD_TIMEOUT_MS;
+    m.u.hello_reply.telemetry_period_ms = TELEMETRY_PERIOD_MS;
+    m.u.hello_reply.reset_cause = mcusr_mirror;
+    send(&m);
+}
+
+static void send_ack(uint8_t seq, uint8_t type)
+{
+    proto_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_ACK;
+    m.u.ack.acked_seq = seq;
+    m.u.ack.acked_type = type;
+    send(&m);
+}
+
+static void fault_nak(uint8_t seq, uint8_t type, uint8_t code)
+{
+    proto_msg_t m;
+    outputs_zero();
+    faults |= FAULT_PROTOCOL_ERROR;
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_NAK;
+    m.u.nak.nak_seq = seq;
+    m.u.nak.nak_type = type;
+    m.u.nak.code = code;
+    send(&m);
+}
+
+static void send_telemetry(uint32_t now)
+{
+    proto_msg_t m;
+    proto_telemetry_t *t = &m.u.tel;
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_TELEMETRY;
+    t->time_ms = now;
+    t->faults = faults;
+    t->last_rx_seq = last_rx_seq;
+    t->rx_rejected = dec.rejected;
+    if (imu_valid) {
+        uint32_t age = now - imu_last_ms;
+        t->imu_age_ms = age > 0xFFFEu ? 0xFFFEu : (uint16_t)age;
+        t->imu_timestamp_us = imu_last.timestamp_us;
+        memcpy(t->quat, imu_last.q, sizeof t->quat);
+        t->euler[0] = imu_last.roll;
+        t->euler[1] = imu_last.pitch;
+        t->euler[2] = imu_last.heading;
+    } else {
+        t->imu_age_ms = 0xFFFFu;
+        t->quat[0] = 1.0f;
+    }
+    t->ch.n = N_CHANNELS;
+    memcpy(t->ch.duty, duty, sizeof duty);
+    send(&m);
+}
+
+static void set_powers(const proto_channels_t *c)
+{
+    for (uint8_t i = 0; i < N_CHANNELS; i++) {
+        uint16_t want = i < c->n ? c->duty[i] : 0;
+        if (want > cap[i]) {
+            want = cap[i];
+            faults |= FAULT_DUTY_CAPPED;
+        }
+        apply(i, want);
+    }
+    armed = 1;
+    last_cmd_ms = millis();
+}
+
+static void handle(const proto_msg_t *m)
+{
+    last_rx_seq = m->seq;
+    switch (m->type) {
+    case PROTO_HELLO:
+        outputs_zero(); /* a new session starts from zero */
+        send_hello_reply();
+        break;
+    case PROTO_SET_POWERS:
+        if (m->u.ch.n > N_CHANNELS) {
+            fault_nak(m->seq, m->type, PROTO_BAD_CHANNEL_COUNT);
+            break;
+        }
+        set_powers(&m->u.ch);
+        break;
+    case PROTO_HEARTBEAT:
+        if (armed)
+            last_cmd_ms = millis();
+        break;
+    case PROTO_STOP:
+        outputs_zero();
+        send_ack(m->seq, m->type);
+        break;
+    case PROTO_CLEAR_FAULTS:
+        faults &= (uint16_t)~LATCHED_FAULTS;
+        send_ack(m->seq, m->type);
+        break;
+    case PROTO_SET_CAPS:
+        if (m->u.ch.n > N_CHANNELS) {
+            fault_nak(m->seq, m->type, PROTO_BAD_CHANNEL_COUNT);
+            break;
+        }
+        for (uint8_t i = 0; i < m->u.ch.n; i++) {
+            cap[i] = m->u.ch.duty[i] < HARD_DUTY_CAP ? m->u.ch.duty[i] : HARD_DUTY_CAP;
+            if (duty[i] > cap[i])
+                apply(i, cap[i]);
+        }
+        send_ack(m->seq, m->type);
+        break;
+    default: /* device-to-host types are not accepted from the host */
+        fault_nak(m->seq, m->type, PROTO_UNKNOWN_TYPE);
+        break;
+    }
+}
+
+/* ---- main ------------------------------------------------------------------ */
+
+int main(void)
+{
+    for (uint8_t i = 0; i < N_CHANNELS; i++)
+        cap[i] = HARD_DUTY_CAP;
+    hw_init();
+    outputs_zero();
+    proto_decoder_init(&dec);
+    n100_init(&imu);
+    if (mcusr_mirror & _BV(WDRF))
+        faults |= FAULT_HW_WATCHDOG_RESET;
+    if (mcusr_mirror & _BV(BORF))
+        faults |= FAULT_BROWNOUT_RESET;
+    wdt_enable(WDTO_120MS);
+    sei();
+    send_hello_reply(); /* boot announcement: tells the host the MCU (re)started */
+    uint32_t last_tel = millis();
+
+    for (;;) {
+        wdt_reset();
+        while (rx0.tail != rx0.head) {
+            proto_msg_t m;
+            uint8_t b = rx0.data[rx0.tail];
+            rx0.tail++;
+            int r = proto_decoder_feed(&dec, b, &m);
+            if (r == 1)
+                handle(&m);
+            else if (r < 0)
+                fault_nak(dec.err_seq, dec.err_type, dec.last_error);
+        }
+        if (rx_overflow) {
+            rx_overflow = 0;
+            faults |= FAULT_RX_OVERFLOW;
+            outputs_zero();
+        }
+        while (rx1.tail != rx1.head) {
+            uint8_t chunk[32], n = 0;
+            while (n < sizeof chunk && rx1.tail != rx1.head) {
+                chunk[n++] = rx1.data[rx1.tail];
+                rx1.tail++;
+            }
+            n100_feed(&imu, chunk, n, on_imu, NULL);
+        }
+        /* header-CRC misses are normal while locking on mid-stream; a frame
+         * whose header was valid but whose payload CRC / end byte is wrong is not */
+        uint32_t imu_bad = imu.pay_crc_err + imu.end_err;
+        if (imu_bad != imu_rejected_seen) {
+            imu_rejected_seen = imu_bad;
+            faults |= FAULT_IMU_CRC_ERROR;
+        }
+        uint32_t now = millis();
+        if (armed && (now - last_cmd_ms) >= CMD_TIMEOUT_MS) {
+            outputs_zero();
+            faults |= FAULT_WATCHDOG_TRIPPED;
+        }
+        if (!imu_valid || (now - imu_last_ms) > IMU_STALE_MS)
+            faults |= FAULT_IMU_STALE;
+        else
+            faults &= (uint16_t)~FAULT_IMU_STALE;
+        if ((now - last_tel) >= TELEMETRY_PERIOD_MS) {
+            last_tel = now;
+            send_telemetry(now);
+        }
+    }
+}
