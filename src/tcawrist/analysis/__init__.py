@@ -1,0 +1,1 @@
+"""Analyses of parameter sets: the audit of physical limits."""

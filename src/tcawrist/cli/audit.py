@@ -1,0 +1,66 @@
+"""`tcawrist audit PARAMS`: what a parameter set can physically do."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+__all__ = ["register"]
+
+
+def register(app: typer.Typer) -> None:
+    """Add the `audit` command to the app."""
+
+    @app.command()
+    def audit(
+        params: Annotated[str, typer.Argument(help="Preset name or TOML file.")],
+        circle_theta: Annotated[float, typer.Option(
+            "--circle-theta", help="Bending angle (deg) of the circle whose frequency limit "
+            "is computed.")] = 15.0,
+        json_out: Annotated[Path | None, typer.Option(
+            "--json", help="Also write the report as JSON here.")] = None,
+    ) -> None:
+        """Thermal time constant, static reach under P <= P_max and T <= T_max, the physical
+        tracking-frequency limit of a circle (by linear programming over all admissible
+        inputs, not by trying a controller) and the power needed, against the paper's
+        claims (50 deg range, 0.04 Hz at 15 deg)."""
+        from rich.console import Console
+        from rich.table import Table
+
+        from tcawrist import params as P
+        from tcawrist.analysis.audit import audit as run_audit
+
+        if not 0 < circle_theta < 60:
+            typer.secho("error: --circle-theta: must be in (0, 60) deg", fg="red", err=True)
+            raise typer.Exit(2)
+        try:
+            p = P.load(params)
+        except P.ParameterError as exc:
+            typer.secho(f"error: {exc}", fg="red", err=True)
+            raise typer.Exit(2) from None
+        rep = run_audit(p, circle_theta_deg=circle_theta)
+        t = Table(title=f"audit of '{p.name}'")
+        t.add_column("quantity")
+        t.add_column("value", justify="right")
+        rows = [
+            ("thermal time constant C_th/lambda", f"{rep.thermal_time_constant_s:.1f} s"),
+            ("P_max per channel (supply V^2/R)", f"{rep.max_power_W:.2f} W"),
+            ("T_max", f"{rep.max_temperature_C:.0f} °C"),
+            ("admissible temperature rise", f"{rep.max_rise_K:.1f} K"),
+            ("static reach, best direction", f"{rep.reach_max_deg:.2f}°"),
+            ("static reach, every direction", f"{rep.reach_full_circle_deg:.2f}°"),
+            ("power to hold the best-direction reach", f"{rep.hold_power_at_reach_W:.2f} W"),
+            (f"frequency limit of the {rep.circle_theta_deg:g}° circle",
+             f"{rep.circle_frequency_limit_Hz:.4f} Hz" if rep.circle_frequency_limit_Hz > 0
+             else "unreachable"),
+        ]
+        for r in rows:
+            t.add_row(*r)
+        for claim, ok in rep.claims.items():
+            t.add_row(f"paper claim: {claim}", "[green]possible" if ok else "[red]impossible")
+        Console().print(t)
+        if json_out:
+            json_out.write_text(json.dumps(rep.as_dict(), indent=2))
