@@ -37,6 +37,8 @@ __all__ = [
     "reach_boundary",
     "circle_is_feasible",
     "circle_frequency_limit",
+    "circle_frequency_limit_within",
+    "circle_min_error",
     "static_power",
 ]
 
@@ -127,10 +129,11 @@ def reach(model: WristModel, n_phi: int = 25) -> Reach:
     return Reach(float(b.max()), float(b.min()), tuple(phi), tuple(b))
 
 
-def static_power(params: WristParams, theta: float) -> float:
-    """Total steady power (W) to hold ``theta`` towards TCA 1 at the least-heat setting."""
+def static_power(params: WristParams, theta: float, phi: float = math.pi / 2) -> float:
+    """Total steady power (W) to hold the pose ``(theta, phi)`` with the least heat."""
     model = WristModel(params)
-    q = required_heat_force(model, np.array([[0.0, math.sin(theta / 2)]]))[0]
+    tilt = math.sin(theta / 2) * np.array([[math.cos(phi), math.sin(phi)]])
+    q = required_heat_force(model, tilt)[0]
     lam = np.asarray(params.effective_tca()["lam"])
     B, dmax = heat_force_matrix(params), _max_rise(params)
     res = linprog(lam, A_eq=B, b_eq=q, bounds=list(zip(np.zeros(3), dmax, strict=True)),
@@ -223,6 +226,8 @@ class AuditReport:
     hold_power_at_reach_W: float
     circle_theta_deg: float
     circle_frequency_limit_Hz: float
+    circle_tolerance_deg: float
+    circle_frequency_limit_within_Hz: float
     claims: dict[str, bool]
 
     def as_dict(self) -> dict:
@@ -231,8 +236,13 @@ class AuditReport:
 
 
 def audit(params: WristParams, circle_theta_deg: float = 15.0, claimed_range_deg: float = 50.0,
-          claimed_bandwidth_Hz: float = 0.04) -> AuditReport:
-    """Audit a parameter set against the paper's claims (50° range, 0.04 Hz at 15°)."""
+          claimed_bandwidth_Hz: float = 0.04, tolerance_frac: float = 0.2) -> AuditReport:
+    """Audit a parameter set against the paper's claims (50° range, 0.04 Hz at 15°).
+
+    The circle's frequency limit is given exactly (the pose on the circle at every instant)
+    and within a tolerance of ``tolerance_frac * theta`` of top-view error, the criterion of
+    the closed-loop bandwidth search.
+    """
     model = WristModel(params)
     r = reach(model)
     th = math.radians(circle_theta_deg)
@@ -246,13 +256,108 @@ def audit(params: WristParams, circle_theta_deg: float = 15.0, claimed_range_deg
         max_rise_K=float(_max_rise(params).min()),
         reach_max_deg=math.degrees(r.max_theta_rad),
         reach_full_circle_deg=math.degrees(r.full_circle_theta_rad),
-        hold_power_at_reach_W=static_power(params, 0.999 * r.max_theta_rad),
+        hold_power_at_reach_W=static_power(
+            params, 0.999 * r.max_theta_rad,
+            r.phi_grid_rad[int(np.argmax(r.boundary_rad))]),
         circle_theta_deg=circle_theta_deg,
         circle_frequency_limit_Hz=flim,
+        circle_tolerance_deg=tolerance_frac * circle_theta_deg,
+        circle_frequency_limit_within_Hz=circle_frequency_limit_within(
+            model, th, math.radians(tolerance_frac * circle_theta_deg)),
         claims={
             f"range {claimed_range_deg:g} deg in every direction":
                 math.degrees(r.full_circle_theta_rad) >= claimed_range_deg,
             f"circle {circle_theta_deg:g} deg at {claimed_bandwidth_Hz:g} Hz":
-                flim >= claimed_bandwidth_Hz,
+                circle_frequency_limit_within(model, th, math.radians(
+                    tolerance_frac * circle_theta_deg)) >= claimed_bandwidth_Hz,
         },
     )
+
+
+def _topview_jacobian(tilt: np.ndarray) -> np.ndarray:
+    """d(theta cos phi, theta sin phi)/d(tx, ty) at a tilt (rad per unit tilt), (2, 2)."""
+    rho = float(np.hypot(*tilt))
+    if rho < 1e-12:
+        return 2.0 * np.eye(2)
+    theta = 2 * math.asin(rho)
+    g = theta / rho  # p = g(rho) * tilt
+    dg = (2 / math.sqrt(1 - rho * rho) - g) / rho  # d g / d rho
+    u = tilt / rho
+    return g * np.eye(2) + dg * rho * np.outer(u, u)
+
+
+def circle_min_error(model: WristModel, theta: float, freq_Hz: float, K: int = 120,
+                     n_dir: int = 16) -> float:
+    """Least achievable maximum top-view error (rad) on the circle, over all admissible inputs.
+
+    Linear programme: periodic temperature rises with ``0 <= P <= P_max``, ``T <= T_max``,
+    minimising the largest deviation of the quasi-statically linearised pose from the circle
+    (the heat force needed for the reference, from inverse dynamics, plus the static stiffness
+    at the reference times the deviation). The deviation norm is the ``n_dir``-gon inscribed
+    in the circle, so the value is a lower bound of the Euclidean maximum error.
+    """
+    p = model.params
+    e = p.effective_tca()
+    lam, C = np.asarray(e["lam"]), np.asarray(e["C_th"])
+    B, dmax, Pmax = heat_force_matrix(p), _max_rise(p), p.max_power_W
+    w = 2 * math.pi * freq_Hz
+    h = 1.0 / freq_Hz / K
+    t = h * np.arange(K)
+    s = math.sin(theta / 2)
+    cs, sn = np.cos(w * t), np.sin(w * t)
+    tilt = s * np.column_stack([cs, sn])
+    Q = required_heat_force(model, tilt, s * w * np.column_stack([-sn, cs]),
+                            -s * w * w * np.column_stack([cs, sn]))
+    dirs = np.stack([np.cos(2 * math.pi * np.arange(n_dir) / n_dir),
+                     np.sin(2 * math.pi * np.arange(n_dir) / n_dir)], axis=1)
+    nv = 3 * K + 1
+    A_ub, b_ub = [], []
+    eps = 1e-6
+    for k in range(K):
+        Kst = np.column_stack([
+            (required_heat_force(model, tilt[k] + eps * np.eye(2)[j])[0]
+             - required_heat_force(model, tilt[k] - eps * np.eye(2)[j])[0]) / (2 * eps)
+            for j in range(2)])
+        G = _topview_jacobian(tilt[k]) @ np.linalg.solve(Kst, np.eye(2))
+        A = G @ B  # d(top-view deviation)/d(dT_k)
+        b = G @ Q[k]
+        for n in dirs:
+            row = np.zeros(nv)
+            row[[i * K + k for i in range(3)]] = n @ A
+            row[-1] = -1.0
+            A_ub.append(row)
+            b_ub.append(n @ b)
+    a = np.exp(-h * lam / C)
+    for i in range(3):
+        g = lam[i] / (1 - a[i])
+        for k in range(K):
+            row = np.zeros(nv)
+            row[i * K + (k + 1) % K] += g
+            row[i * K + k] -= g * a[i]
+            A_ub.append(row)
+            b_ub.append(Pmax)
+            A_ub.append(-row)
+            b_ub.append(0.0)
+    c = np.zeros(nv)
+    c[-1] = 1.0
+    bounds = [(0.0, dmax[i]) for i in range(3) for _ in range(K)] + [(0.0, None)]
+    res = linprog(c, A_ub=np.asarray(A_ub), b_ub=np.asarray(b_ub), bounds=bounds,
+                  method="highs")
+    return float(res.x[-1]) if res.status == 0 else math.inf
+
+
+def circle_frequency_limit_within(model: WristModel, theta: float, tolerance: float,
+                                  f_max: float = 1.0, rel_tol: float = 0.02,
+                                  K: int = 120) -> float:
+    """Highest frequency (Hz) at which some admissible input keeps the top-view error of the
+    circle below ``tolerance`` (rad) everywhere (see :func:`circle_min_error`)."""
+    lo = 1e-4
+    if circle_min_error(model, theta, lo, K) > tolerance:
+        return 0.0
+    hi = f_max
+    if circle_min_error(model, theta, hi, K) <= tolerance:
+        return hi
+    while (hi - lo) > rel_tol * lo:
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if circle_min_error(model, theta, mid, K) <= tolerance else (lo, mid)
+    return lo

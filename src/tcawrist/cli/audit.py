@@ -30,15 +30,15 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
         from rich.table import Table
 
-        from tcawrist import params as P
+        from tcawrist import params as tp
         from tcawrist.analysis.audit import audit as run_audit
 
         if not 0 < circle_theta < 60:
             typer.secho("error: --circle-theta: must be in (0, 60) deg", fg="red", err=True)
             raise typer.Exit(2)
         try:
-            p = P.load(params)
-        except P.ParameterError as exc:
+            p = tp.load(params)
+        except tp.ParameterError as exc:
             typer.secho(f"error: {exc}", fg="red", err=True)
             raise typer.Exit(2) from None
         rep = run_audit(p, circle_theta_deg=circle_theta)
@@ -56,6 +56,8 @@ def register(app: typer.Typer) -> None:
             (f"frequency limit of the {rep.circle_theta_deg:g}° circle",
              f"{rep.circle_frequency_limit_Hz:.4f} Hz" if rep.circle_frequency_limit_Hz > 0
              else "unreachable"),
+            (f"... within {rep.circle_tolerance_deg:g}° top-view error",
+             f"{rep.circle_frequency_limit_within_Hz:.4f} Hz"),
         ]
         for r in rows:
             t.add_row(*r)

@@ -13,12 +13,12 @@ from rich.progress import (
 __all__ = ["make_progress"]
 
 
-def make_progress() -> Progress:
-    """A progress bar showing simulated seconds, elapsed and remaining wall time."""
+def make_progress(unit: str = "s simulated") -> Progress:
+    """A progress bar showing done/total ``unit``, elapsed and remaining wall time."""
     return Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
-        TextColumn("{task.completed:.0f}/{task.total:.0f} s simulated"),
+        TextColumn("{task.completed:.0f}/{task.total:.0f} " + unit),
         TimeElapsedColumn(),
         TimeRemainingColumn(),
         transient=False,

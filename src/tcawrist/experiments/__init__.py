@@ -1,0 +1,1 @@
+"""The paper's experiments (Section V) on the digital twin, and the reproduction report."""

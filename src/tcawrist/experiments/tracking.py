@@ -1,0 +1,165 @@
+"""Closed-loop experiments: tracking matrix (Section V-D), workspace and bandwidth (V-C).
+
+Every run: the controller's model is the nominal parameter set; the plant is its twin
+(:func:`~tcawrist.experiments.common.twin_of`) with the load and airflow of the case. The
+controller is told about the payload (the paper's operators knew what they mounted) but not
+about the airflow (the paper's robustness test). 150 g means two TCAs per side, as in the
+paper. Runs start at rest at the plant's static equilibrium.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from tcawrist.control.loop import ClosedLoopResult, run_closed_loop, settled_rest_state
+from tcawrist.control.references import Trajectory, make_reference
+from tcawrist.experiments.common import make_controller, make_plant, twin_of
+from tcawrist.params import WristParams
+
+__all__ = ["Case", "TRACK_SIZES", "track_reference", "run_case", "matrix_cases",
+           "bandwidth_search", "workspace_runs"]
+
+#: Top-view sizes (deg) of the tracking references per preset family: the paper gives none.
+#: `paper`: what its parameters can follow at these periods (docs/control.md); `calibrated`:
+#: a third to a half of its 52° reach, inside its frequency limits at 60/90 s.
+TRACK_SIZES: dict[str, dict[str, dict[str, float]]] = {
+    "paper": {"circle": {"radius_deg": 3.0}, "square": {"side_deg": 5.0},
+              "star": {"outer_deg": 4.0, "inner_deg": 1.6}},
+    "calibrated": {"circle": {"radius_deg": 20.0}, "square": {"side_deg": 30.0},
+                   "star": {"outer_deg": 25.0, "inner_deg": 10.0}},
+}
+PERIODS_S = {"circle": 60.0, "square": 60.0, "star": 90.0}
+LOADS_G = (0.0, 50.0, 150.0)
+AIRFLOW_WIND_FACTOR = 1.5
+
+
+@dataclass(frozen=True)
+class Case:
+    """One closed-loop tracking run."""
+
+    controller: str
+    trajectory: str
+    load_g: float = 0.0
+    airflow: bool = False
+    period_s: float | None = None
+
+    @property
+    def key(self) -> str:
+        """Short unique name."""
+        air = "air" if self.airflow else "still"
+        return f"{self.controller}-{self.trajectory}-{self.load_g:g}g-{air}"
+
+
+def track_reference(family: str, name: str, period_s: float | None = None,
+                    cycles: float = 1.0) -> Trajectory:
+    """The tracking reference of a preset family (``paper`` or ``calibrated``)."""
+    sizes = TRACK_SIZES["calibrated" if family.startswith("calibrated") or
+                        family.startswith("mini") else "paper"][name]
+    period = PERIODS_S[name] if period_s is None else period_s
+    return make_reference(name, period_s=period, cycles=cycles, **sizes)
+
+
+def _case_params(p: WristParams, load_g: float, airflow: bool) -> tuple[WristParams,
+                                                                        WristParams]:
+    model = p.replace(mass={"payload_kg": load_g * 1e-3})
+    if load_g >= 150:
+        model = model.replace(tca={"count_per_side": 2})
+    plant = twin_of(model)
+    if airflow:
+        plant = plant.replace(environment={"wind_factor": AIRFLOW_WIND_FACTOR})
+    return model, plant
+
+
+def run_case(p: WristParams, case: Case, cycles: float = 1.0, seed: int = 0,
+             settle_s: float = 0.0) -> ClosedLoopResult:
+    """Run one case on preset ``p``; metrics exclude the first ``settle_s`` seconds."""
+    model_p, plant_p = _case_params(p, case.load_g, case.airflow)
+    ref = track_reference(p.name, case.trajectory, case.period_s, cycles)
+    plant = make_plant(plant_p, seed=seed)
+    ctrl = make_controller(case.controller, model_p)
+    return run_closed_loop(ctrl, plant, ref, ref.duration, x0=_start_on(plant.model, ref))
+
+
+def _start_on(model, ref: Trajectory) -> np.ndarray:  # noqa: ANN001
+    """Start at rest on the reference's first pose, holding it (the paper positions the
+    wrist before a run; without this every metric's maximum is the initial approach)."""
+    th, ph = (float(v) for v in ref.at(np.array(0.0)))
+    if th < 1e-6:
+        return settled_rest_state(model)
+    return steady_state_at(model, th, ph)
+
+
+def matrix_cases(controllers: Iterable[str] = ("nmpc", "pid"),
+                 loads_g: Iterable[float] = LOADS_G) -> list[Case]:
+    """circle/square/star x loads x {still air, airflow} x controllers."""
+    return [Case(c, t, load, air) for air in (False, True) for load in loads_g
+            for t in ("circle", "square", "star") for c in controllers]
+
+
+def bandwidth_search(p: WristParams, controller: str = "nmpc", theta_deg: float = 15.0,
+                     tolerance_frac: float = 0.2, f_lo: float = 0.005, f_hi: float = 0.2,
+                     rel_tol: float = 0.05, cycles: float = 2.0) -> tuple[float, list]:
+    """Highest frequency of the circle ``theta``, ``phi = 2 pi f t`` the closed loop tracks.
+
+    "Tracks" = the largest top-view error over the second cycle is at most
+    ``tolerance_frac * theta`` (20 % of 15° = 3°), the criterion of
+    :func:`tcawrist.analysis.audit.circle_frequency_limit_within`, so that the two compare
+    (a controller cannot beat that physical limit). Each run starts on the circle, holding its
+    first pose. Bisection in log-frequency; returns the frequency and the trials
+    ``[(f, max_error_deg, ok), ...]``.
+    """
+    model_p, plant_p = _case_params(p, 0.0, False)
+    trials = []
+
+    def ok(f: float) -> bool:
+        ref = make_reference("bandwidth", theta_deg=theta_deg, frequency_hz=f, cycles=cycles)
+        plant = make_plant(plant_p)
+        res = run_closed_loop(make_controller(controller, model_p), plant, ref, ref.duration,
+                              x0=_start_on(plant.model, ref))
+        m = res.metrics_from((cycles - 1) / f)
+        err = math.degrees(m.topview_me)
+        good = err <= tolerance_frac * theta_deg
+        trials.append((f, err, good))
+        return good
+
+    if not ok(f_lo):
+        return 0.0, trials
+    lo, hi = f_lo, f_hi
+    while hi / lo > 1 + rel_tol:
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return lo, trials
+
+
+def workspace_runs(p: WristParams, controller: str = "nmpc") -> dict[str, ClosedLoopResult]:
+    """Figs. "workspace"/"workspace2": theta steps 0-50° at phi = 90°, then the phi sweep."""
+    model_p, plant_p = _case_params(p, 0.0, False)
+    out = {}
+    for name in ("steps", "sweep"):
+        ref = make_reference(name)
+        plant = make_plant(plant_p)
+        x0 = _start_on(plant.model, ref)  # straight for the steps, on the arc for the sweep
+        out[name] = run_closed_loop(make_controller(controller, model_p), plant, ref,
+                                    ref.duration, x0=x0)
+    return out
+
+
+def steady_state_at(model, theta: float, phi: float) -> np.ndarray:  # noqa: ANN001
+    """Rest state at a pose with the least-heat temperatures that hold it (static LP)."""
+    from scipy.optimize import linprog
+
+    from tcawrist.analysis.audit import heat_force_matrix, required_heat_force
+
+    tilt = math.sin(theta / 2) * np.array([math.cos(phi), math.sin(phi)])
+    q = required_heat_force(model, tilt[None, :])[0]
+    lam = np.asarray(model.params.effective_tca()["lam"])
+    res = linprog(lam, A_eq=heat_force_matrix(model.params), b_eq=q,
+                  bounds=[(0, None)] * 3, method="highs")
+    x = model.rest_state(theta, phi)
+    if res.status == 0:
+        x[4:] += res.x
+    return x

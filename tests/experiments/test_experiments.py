@@ -1,0 +1,78 @@
+"""The paper's experiments on the twin: validation errors, presets, bandwidth vs physics."""
+
+from __future__ import annotations
+
+import json
+import math
+from importlib import resources
+
+import numpy as np
+import pytest
+
+from tcawrist import params
+from tcawrist.analysis.audit import circle_frequency_limit_within, circle_min_error, reach
+from tcawrist.experiments.tracking import Case, bandwidth_search, run_case
+from tcawrist.experiments.validation import run_validation
+from tcawrist.model import WristModel
+
+
+@pytest.fixture(scope="module")
+def calibrated() -> params.WristParams:
+    return params.load("calibrated")
+
+
+def test_validation_errors_are_of_the_papers_size(calibrated: params.WristParams) -> None:
+    rows, runs = run_validation(calibrated)
+    assert [r.name for r in rows] == ["EXP#1", "EXP#2", "EXP#3", "EXP#4"]
+    for r in rows:
+        # paper: theta RMSE 0.35-0.82 deg, 2.3-6.6 % of amplitude
+        assert 0.2 < r.theta_rmse < 1.2, r
+        assert 1.0 < r.theta_rmse_pct < 8.0, r
+        assert r.theta_mae <= r.theta_rmse
+    meas, pred = runs["EXP#4"]
+    assert not np.array_equal(meas.x, pred.x)  # the twin is not the model
+
+
+def test_calibrated_preset_reproduces_its_fit_record(calibrated: params.WristParams) -> None:
+    fit = json.loads((resources.files("tcawrist") / "presets" / "calibrated_fit.json")
+                     .read_text())
+    r = reach(WristModel(calibrated), n_phi=9)
+    assert math.degrees(r.full_circle_theta_rad) == pytest.approx(
+        fit["predicted"]["reach_full_circle_deg"], abs=0.1)
+    assert abs(fit["relative_residual_pct"]["reach_full_circle_deg"]) < 1.0
+    assert calibrated.tca.thermal_force_N_per_K == pytest.approx(
+        fit["fitted"]["thermal_force_mN_per_K"] * 1e-3)
+
+
+def test_mini_preset_scaling_gives_the_papers_range() -> None:
+    mini = params.load("mini")
+    # plate diameter scaled by 45/90
+    assert mini.geometry.plate_radius_m == pytest.approx(0.050 * 45 / 90, rel=1e-9)
+    r = reach(WristModel(mini), n_phi=9)
+    assert math.degrees(r.full_circle_theta_rad) == pytest.approx(40.0, abs=1.5)  # paper: 40°
+
+
+def test_min_error_is_zero_below_the_exact_limit(calibrated: params.WristParams) -> None:
+    m = WristModel(calibrated)
+    th = math.radians(15)
+    assert circle_min_error(m, th, 0.03) == pytest.approx(0.0, abs=1e-9)
+    e1, e2 = circle_min_error(m, th, 0.06), circle_min_error(m, th, 0.08)
+    assert 0 < e1 < e2
+
+
+def test_closed_loop_bandwidth_never_beats_physics() -> None:
+    """The PID's tracked bandwidth is below the audit's limit for the same tolerance."""
+    mini = params.load("mini")
+    f_cl, trials = bandwidth_search(mini, "pid", theta_deg=10.0, f_lo=0.004, rel_tol=0.3)
+    f_phys = circle_frequency_limit_within(WristModel(mini), math.radians(10.0),
+                                           math.radians(2.0))
+    assert f_phys > 0
+    assert f_cl <= f_phys
+    assert any(ok for _, _, ok in trials) == (f_cl > 0)
+
+
+def test_tracking_case_respects_bounds(calibrated: params.WristParams) -> None:
+    res = run_case(calibrated, Case("pid", "circle", load_g=50.0), cycles=0.5)
+    assert res.u.max() <= calibrated.max_power_W + 1e-9 and res.u.min() >= 0
+    assert res.x[:, 4:].max() <= calibrated.supply.max_temperature_C + 1e-6
+    assert math.degrees(res.metrics.theta_rmse) < 2.0
