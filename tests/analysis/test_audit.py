@@ -86,4 +86,5 @@ def test_audit_of_paper_says_the_claims_fail(paper_params) -> None:  # noqa: ANN
     assert a.reach_max_deg < 10 and a.reach_full_circle_deg < 9
     assert a.circle_frequency_limit_Hz == 0.0
     assert not any(a.claims.values())
-    assert a.hold_power_at_reach_W == pytest.approx(2.94, abs=0.05)
+    # the best direction lies between two TCAs, both held at T_max: 2 lambda (T_max - T_amb)
+    assert a.hold_power_at_reach_W == pytest.approx(2 * 0.0235 * 125, abs=0.05)
