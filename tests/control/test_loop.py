@@ -198,5 +198,5 @@ def test_settled_rest_state(model):
     assert np.array_equal(settled_rest_state(model), model.rest_state())
     twin = WristModel(load("twin"))
     x0 = settled_rest_state(twin)
-    assert math.degrees(x0[0]) == pytest.approx(3.89, abs=0.01)  # stiffness spread
+    assert math.degrees(x0[0]) == pytest.approx(0.69, abs=0.01)  # 1 % stiffness spread
     assert np.allclose(twin.dynamics(x0, [0.0, 0.0, 0.0])[:4], 0.0, atol=1e-8)  # at rest

@@ -252,7 +252,7 @@ def settled_rest_state(model: Any) -> np.ndarray:
     """Polar state at rest at the static equilibrium with every TCA at ambient temperature.
 
     The nominal wrist is straight there; a twin with per-TCA stiffness spread is not
-    (the ``twin`` preset rests at about 3.9°), and a run started straight would begin with
+    (the ``twin`` preset rests at about 0.7°), and a run started straight would begin with
     that swing. A real rig sits at this state before a run.
     """
     from tcawrist.control.references import static_pose

@@ -1,0 +1,241 @@
+"""Temperature estimators: where the NMPC's TCA temperatures come from.
+
+The TCA temperatures are not measured. :class:`OpenLoopThermal` is what the paper does:
+propagate the thermal model, Eq. (1), with the powers sent. It is exact on the nominal
+model and drifts under any model error (wind, a different conductance or thermal mass):
+nothing corrects it. :class:`ThermalEkf` is an extended Kalman filter on the same thermal
+model whose measurement is the IMU's top view ``theta (cos phi, sin phi)``, predicted
+from the temperatures by the static equilibrium of the wrist (the mechanics settle in
+~0.1 s, the temperatures in ~35 s, so the pose is, to ~0.01°, the static pose of the
+current temperatures: docs/nmpc.md). It corrects the *differential* temperatures, the
+ones that bend the wrist; the common mode (all three TCAs hotter by the same amount)
+leaves the pose unchanged and is unobservable from it: there the EKF is as good as the
+open-loop model. Both use the exact zero-order-hold discretisation of Eq. (1).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from tcawrist.control.nmpc_model import (
+    BufferedFunction,
+    ThermalModel,
+    check_model,
+    static_function,
+)
+from tcawrist.model.lagrangian import constants
+from tcawrist.model.wrist import WristModel
+
+__all__ = ["TemperatureEstimator", "OpenLoopThermal", "ThermalEkf", "top_view"]
+
+
+def top_view(theta: float, phi: float) -> np.ndarray:
+    """Top-view point ``theta (cos phi, sin phi)`` (rad) of a pose (rad)."""
+    return np.array([theta * math.cos(phi), theta * math.sin(phi)])
+
+
+@runtime_checkable
+class TemperatureEstimator(Protocol):
+    """Estimates the three TCA temperatures once per control period."""
+
+    dt: float
+
+    def reset(self, temperatures: np.ndarray | None = None) -> None:
+        """Restart from ``temperatures`` (°C; default: ambient)."""
+        ...
+
+    def update(self, u_sent: np.ndarray | None, measurement: tuple[float, float]
+               ) -> np.ndarray:
+        """Advance one period under the powers sent during it, then use the measurement.
+
+        Parameters
+        ----------
+        u_sent
+            Powers (W) held over the period that just ended; ``None`` on the first call.
+        measurement
+            IMU reading ``(theta, phi)`` (rad) at its end.
+
+        Returns
+        -------
+        ndarray
+            Temperature estimate (°C), shape (3,).
+        """
+        ...
+
+
+class OpenLoopThermal:
+    """Eq. (1) propagated with the powers sent (the paper's temperature feedback).
+
+    Parameters
+    ----------
+    model
+        The controller's model (its thermal constants are used).
+    dt
+        Control period (s).
+    """
+
+    def __init__(self, model: WristModel, dt: float = 0.1) -> None:
+        self.dt = float(dt)
+        self.thermal = ThermalModel.from_model(model, self.dt)
+        self.temperatures = np.full(3, self.thermal.ambient)
+
+    def reset(self, temperatures: np.ndarray | None = None) -> None:
+        """Restart from ``temperatures`` (°C; default: ambient)."""
+        self.temperatures = (np.full(3, self.thermal.ambient) if temperatures is None
+                             else np.array(temperatures, dtype=float))
+
+    def update(self, u_sent: np.ndarray | None, measurement: tuple[float, float]
+               ) -> np.ndarray:
+        """Propagate Eq. (1) over one period; the measurement is not used."""
+        if u_sent is not None:
+            self.temperatures = self.thermal.step(self.temperatures, np.asarray(u_sent))
+        return self.temperatures.copy()
+
+
+class ThermalEkf:
+    """Extended Kalman filter of the temperatures from the IMU pose.
+
+    State: the three temperatures (°C), and optionally a common conductance scale ``s``
+    (``lambda_i -> s lambda_i``: wind, convection) and a top-view offset ``b`` (rad: a
+    pose offset the static model does not have, e.g. unequal TCA pretension). Process:
+    the exact discretisation of Eq. (1) plus white noise (``s`` and ``b`` random walks).
+    Measurement: the top view (rad) through the static equilibrium map plus ``b``, with
+    the map's exact Jacobian (compiled CasADi).
+
+    The common-mode temperature does not move the wrist; with ``s`` in the state it
+    becomes observable through the cooling rate of the *differential* temperatures (the
+    pose decays faster when the conductance is larger), so a uniform conductance error
+    is corrected too. ``b`` and the temperatures are told apart by the thermal dynamics
+    (an offset does not respond to the powers).
+
+    Parameters
+    ----------
+    model
+        The controller's model (derived variant).
+    dt
+        Control period (s).
+    process_std_K
+        Process noise of each temperature (K per sqrt(s)): how fast the model may be wrong.
+    measurement_std_deg
+        Noise of each top-view component (deg): IMU noise plus unmodelled vibration.
+    initial_std_K
+        Initial standard deviation of the temperatures (K).
+    estimate_conductance
+        Add the conductance scale ``s`` (initial 1 +- ``conductance_std``) to the state.
+    estimate_offset
+        Add the top-view offset ``b`` (initial 0 +- ``offset_std_deg``) to the state.
+    conductance_std, conductance_rate_std
+        Initial std of ``s`` and its random walk (per sqrt(s)).
+    offset_std_deg, offset_rate_std_deg
+        Initial std of ``b`` (deg) and its random walk (deg per sqrt(s)).
+    """
+
+    def __init__(self, model: WristModel, dt: float = 0.1, process_std_K: float = 0.05,
+                 measurement_std_deg: float = 0.1, initial_std_K: float = 1.0, *,
+                 estimate_conductance: bool = True, estimate_offset: bool = True,
+                 conductance_std: float = 0.3, conductance_rate_std: float = 0.002,
+                 offset_std_deg: float = 3.0, offset_rate_std_deg: float = 0.002) -> None:
+        check_model(model)
+        if not (process_std_K > 0 and measurement_std_deg > 0 and initial_std_K > 0):
+            raise ValueError("ThermalEkf: noise levels must be > 0")
+        self.dt = float(dt)
+        self.thermal = ThermalModel.from_model(model, self.dt)
+        k = constants(model.params)
+        self._lam = np.asarray(k["lam"], float)
+        self._cth = np.asarray(k["C_th"], float)
+        self.estimate_conductance, self.estimate_offset = estimate_conductance, estimate_offset
+        self._n = 3 + int(estimate_conductance) + 2 * int(estimate_offset)
+        self._is = 3 if estimate_conductance else None
+        self._ib = 3 + int(estimate_conductance) if estimate_offset else None
+        q = [process_std_K**2] * 3
+        p0 = [initial_std_K**2] * 3
+        if estimate_conductance:
+            q.append(conductance_rate_std**2)
+            p0.append(conductance_std**2)
+        if estimate_offset:
+            q += [math.radians(offset_rate_std_deg) ** 2] * 2
+            p0 += [math.radians(offset_std_deg) ** 2] * 2
+        self._Q = np.diag(q) * self.dt
+        self._P0 = np.diag(p0)
+        self._R = np.eye(2) * math.radians(measurement_std_deg) ** 2
+        self._static = BufferedFunction(static_function(1))
+        self._p = np.asarray(model.p, float)
+        self.innovation = np.zeros(2)
+        self.reset()
+
+    @property
+    def conductance_scale(self) -> float:
+        """Estimated common conductance scale (1 if not estimated)."""
+        return float(self._x[self._is]) if self._is is not None else 1.0
+
+    @property
+    def output_offset(self) -> np.ndarray:
+        """Estimated top-view offset (rad; zeros if not estimated)."""
+        return self._x[self._ib:self._ib + 2].copy() if self._ib is not None else np.zeros(2)
+
+    @property
+    def temperatures(self) -> np.ndarray:
+        """Temperature estimate (°C)."""
+        return self._x[:3].copy()
+
+    def reset(self, temperatures: np.ndarray | None = None) -> None:
+        """Restart from ``temperatures`` (°C; default: ambient), ``s = 1``, ``b = 0``."""
+        self._x = np.zeros(self._n)
+        self._x[:3] = (self.thermal.ambient if temperatures is None
+                       else np.asarray(temperatures, dtype=float))
+        if self._is is not None:
+            self._x[self._is] = 1.0
+        self.covariance = self._P0.copy()
+        self.innovation = np.zeros(2)
+
+    def predicted_top_view(self, temperatures: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Static top view (rad) of ``temperatures`` and its Jacobian (2 x 3)."""
+        _, z, dz = self._static(temperatures, self._p)
+        return z.ravel().copy(), dz.copy()
+
+    def _predict(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """State one period later and the process Jacobian."""
+        s = self.conductance_scale
+        lam = self._lam * s
+        a = np.exp(-lam * self.dt / self._cth)
+        b = (1 - a) / lam
+        dT = x[:3] - self.thermal.ambient
+        xn = x.copy()
+        xn[:3] = self.thermal.ambient + a * dT + b * u
+        F = np.eye(self._n)
+        F[:3, :3] = np.diag(a)
+        if self._is is not None:
+            da = -(self._lam * self.dt / self._cth) * a  # d a / d s
+            db = -da / lam - (1 - a) / (lam * s)  # d b / d s
+            F[:3, self._is] = da * dT + db * u
+        return xn, F
+
+    def update(self, u_sent: np.ndarray | None, measurement: tuple[float, float]
+               ) -> np.ndarray:
+        """Predict with the powers sent, then correct with the IMU reading."""
+        x, P = self._x, self.covariance
+        if u_sent is not None:
+            x, F = self._predict(x, np.asarray(u_sent, float))
+            P = F @ P @ F.T + self._Q
+        z, Cz = self.predicted_top_view(x[:3])
+        C = np.zeros((2, self._n))
+        C[:, :3] = Cz
+        if self._ib is not None:
+            z = z + x[self._ib:self._ib + 2]
+            C[:, self._ib:self._ib + 2] = np.eye(2)
+        y = top_view(*measurement)
+        S = C @ P @ C.T + self._R
+        K = np.linalg.solve(S, C @ P).T  # P C' S^-1 (P, S symmetric)
+        self.innovation = y - z
+        x = x + K @ self.innovation
+        IKC = np.eye(self._n) - K @ C
+        P = IKC @ P @ IKC.T + K @ self._R @ K.T  # Joseph form: stays symmetric PSD
+        # with non-negative powers a TCA is never colder than the ambient
+        x[:3] = np.maximum(x[:3], self.thermal.ambient)
+        if self._is is not None:
+            x[self._is] = min(max(x[self._is], 0.2), 5.0)
+        self._x, self.covariance = x, P
+        return self.temperatures

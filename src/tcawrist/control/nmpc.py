@@ -1,0 +1,253 @@
+"""Nonlinear model predictive control of the TCA wrist (Section IV-B of the paper).
+
+:class:`NmpcController` implements the :class:`~tcawrist.control.base.Controller`
+protocol. Each call
+
+1. updates the temperature estimate (:mod:`tcawrist.control.estimators`) with the powers
+   sent in the last period and the IMU reading;
+2. updates the output disturbance (measured minus predicted top view, low-pass filtered);
+3. runs ``sqp_iterations`` Gauss-Newton SQP iterations (1 = real-time iteration) on the
+   condensed multiple-shooting OCP of :mod:`tcawrist.control.nmpc_ocp`, warm-started by
+   the previous plan shifted to the current time;
+4. returns the first move, clipped to ``[0, P_max]``.
+
+Any failure of the solve (QP solver error, non-finite numbers, a timeout, an injected
+failure) never raises: the controller sends the previous plan shifted to now
+(``Status.FALLBACK_SHIFTED``), or zero power when there is none left
+(``Status.FALLBACK_ZERO``), and records why in ``StepRecord.extra["error"]``.
+
+Design choices (grid, quasi-static model, weight units) and their closed-loop evidence
+are in docs/nmpc.md.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from tcawrist.control.base import Reference, Status, StepRecord
+from tcawrist.control.estimators import (
+    OpenLoopThermal,
+    TemperatureEstimator,
+    ThermalEkf,
+    top_view,
+)
+from tcawrist.control.nmpc_config import AngleUnit, EstimatorKind, NmpcConfig, QpSolver
+from tcawrist.control.nmpc_ocp import CondensedOcp
+from tcawrist.control.nmpc_qp import DenseQp, QpError
+from tcawrist.model.wrist import WristModel
+
+__all__ = ["NmpcController", "NmpcConfig", "AngleUnit", "EstimatorKind", "QpSolver",
+           "SolveTimeoutError", "OcpSolution", "make_estimator"]
+
+
+@dataclass(frozen=True)
+class OcpSolution:
+    """What one OCP solve returns.
+
+    Attributes
+    ----------
+    moves
+        Optimal moves (N x 3, W).
+    top_view
+        Predicted top view at stages 1..p (p x 2, rad), disturbance included.
+    iterations
+        QP solver iterations (summed; 0 where the solver does not report them).
+    sqp_iterations
+        SQP iterations.
+    cost
+        Cost (at the last linearisation point).
+    """
+
+    moves: np.ndarray
+    top_view: np.ndarray
+    iterations: int
+    sqp_iterations: int
+    cost: float
+
+
+class SolveTimeoutError(RuntimeError):
+    """The solve ran past ``NmpcConfig.timeout_s``."""
+
+
+def make_estimator(model: WristModel, config: NmpcConfig, dt: float) -> TemperatureEstimator:
+    """The temperature estimator that ``config.estimator`` names."""
+    if config.estimator is EstimatorKind.EKF:
+        return ThermalEkf(model, dt, process_std_K=config.ekf_process_std_K,
+                          measurement_std_deg=config.ekf_measurement_std_deg)
+    return OpenLoopThermal(model, dt)
+
+
+class NmpcController:
+    """NMPC with quasi-static prediction model, condensed SQP/RTI and safe fallbacks.
+
+    Parameters
+    ----------
+    model
+        The controller's model (e.g. ``WristModel(params.load("paper"))``).
+    config
+        Settings (default :class:`NmpcConfig()`).
+    dt
+        Control period (s).
+    estimator
+        Temperature estimator; default: the one ``config.estimator`` names.
+    failure
+        Test hook: called with ``t`` before each solve; returning True makes that solve
+        fail as a QP solver failure would.
+
+    Attributes
+    ----------
+    preview_times : ndarray
+        Offsets (s) from now of the prediction stages at which the controller wants
+        ``Reference.preview`` rows ``(theta, phi)``.
+    """
+
+    def __init__(self, model: WristModel, config: NmpcConfig | None = None, dt: float = 0.1,
+                 *, estimator: TemperatureEstimator | None = None,
+                 failure: Callable[[float], bool] | None = None) -> None:
+        if not dt > 0:
+            raise ValueError(f"NmpcController: dt must be > 0 s, got {dt}")
+        self.model = model
+        self.config = config or NmpcConfig()
+        self.dt = float(dt)
+        self.ocp = CondensedOcp(model, self.config)
+        p, N = self.ocp.p, self.ocp.N
+        self.qp = DenseQp(3 * N, 3 * p, self.config.qp_solver)
+        self.preview_times = self.config.step_s * np.arange(1, p + 1)
+        self.estimator = estimator or make_estimator(model, self.config, self.dt)
+        self.failure = failure
+        self.max_power = self.ocp.max_power
+        self._lbx = np.zeros(3 * N)
+        self._ubx = np.full(3 * N, self.max_power)
+        self.qp.set_constant(self.ocp.G, self._lbx, self._ubx)
+        self.reset()
+
+    def __repr__(self) -> str:
+        c = self.config
+        return (f"NmpcController({self.model!r}, h={c.step_s:g} s, p={c.prediction_steps}, "
+                f"N={c.control_steps}, sqp_iterations={c.sqp_iterations})")
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget the plan, the estimates and the last input."""
+        self.estimator.reset()
+        self._plan: np.ndarray | None = None  # moves (N x 3) computed at _plan_t
+        self._plan_t = 0.0
+        self._u_sent: np.ndarray | None = None
+        self._bias = np.zeros(2)
+        self._residual = np.zeros(2)
+
+    def shifted_plan(self, t: float) -> np.ndarray | None:
+        """The last plan's moves at the stages of a horizon starting at ``t``, or None.
+
+        None when there is no plan or it ended before ``t``.
+        """
+        if self._plan is None:
+            return None
+        h, N = self.config.step_s, self.ocp.N
+        elapsed = t - self._plan_t
+        if elapsed < -1e-9 or elapsed >= self.config.horizon_s:
+            return None
+        idx = np.floor((elapsed + h * np.arange(N)) / h + 1e-9).astype(int)
+        return self._plan[np.minimum(idx, N - 1)]
+
+    # ------------------------------------------------------------------ reference
+    def _reference(self, reference: Reference) -> np.ndarray:
+        """Reference top view at stages 1..p (p x 2, rad)."""
+        p = self.ocp.p
+        if reference.preview is None:
+            return np.tile(top_view(reference.theta, reference.phi), (p, 1))
+        pv = np.asarray(reference.preview, dtype=float)
+        if pv.shape != (p, 2):
+            raise ValueError(f"NmpcController: Reference.preview must have shape ({p}, 2) "
+                             f"(rows at controller.preview_times), got {pv.shape}")
+        return np.column_stack([pv[:, 0] * np.cos(pv[:, 1]), pv[:, 0] * np.sin(pv[:, 1])])
+
+    # ------------------------------------------------------------------ the solver
+    def solve_ocp(self, T: np.ndarray, U: np.ndarray, ref: np.ndarray, u_prev: np.ndarray,
+                  bias: np.ndarray, start: float) -> OcpSolution:
+        """Gauss-Newton SQP on the condensed OCP from the moves ``U`` (N x 3).
+
+        Runs at most ``sqp_iterations`` iterations (1: RTI), stops early when the step is
+        below ``sqp_tolerance``, and starts no iteration after ``timeout_s`` has passed
+        since ``start`` (``time.perf_counter()``). Raises on any solver failure.
+        (Override to plug in another solver: the benchmark does.)
+        """
+        cfg = self.config
+        qp_iterations, sqp = 0, 0
+        for sqp in range(1, cfg.sqp_iterations + 1):  # noqa: B007
+            data = self.ocp.qp(T, U, ref, u_prev, bias)
+            res = self.qp.solve(data.H, data.g, None, data.ub_a, None, None, U.ravel())
+            qp_iterations += max(res.iterations, 0)
+            step = res.x - U.ravel()
+            z_lin = data.top_view.ravel() + data.jacobian @ step
+            U = res.x.reshape(self.ocp.N, 3)
+            if (float(np.max(np.abs(step))) < cfg.sqp_tolerance
+                    or time.perf_counter() - start > cfg.timeout_s):
+                break
+        return OcpSolution(moves=U, top_view=z_lin.reshape(self.ocp.p, 2),
+                           iterations=qp_iterations, sqp_iterations=sqp, cost=data.cost)
+
+    # ------------------------------------------------------------------ one step
+    def __call__(self, t: float, measurement: tuple[float, float],
+                 reference: Reference) -> StepRecord:
+        """Powers (W) for the period starting at ``t`` (see the module docstring)."""
+        start = time.perf_counter()
+        cfg = self.config
+        ref = self._reference(reference)
+        T = self.estimator.update(self._u_sent, measurement)
+        z_meas = top_view(*measurement)
+        z_model = self.ocp.top_view_of(T)
+        offset = getattr(self.estimator, "output_offset", None)
+        offset = np.zeros(2) if offset is None else np.asarray(offset, float)
+        if cfg.output_bias_time_s > 0:
+            alpha = self.dt / (cfg.output_bias_time_s + self.dt)
+            self._residual += alpha * (z_meas - z_model - offset - self._residual)
+        self._bias = offset + self._residual
+        u_prev = np.zeros(3) if self._u_sent is None else self._u_sent
+        warm = self.shifted_plan(t)
+        U = np.tile(u_prev, (self.ocp.N, 1)) if warm is None else warm.copy()
+        extra: dict = {"temperatures_C": T.copy(), "bias_rad": self._bias.copy()}
+        try:
+            if self.failure is not None and self.failure(t):
+                raise QpError("injected failure")
+            sol = self.solve_ocp(T, U, ref, u_prev, self._bias, start)
+            if time.perf_counter() - start > cfg.timeout_s:
+                raise SolveTimeoutError(f"solve exceeded timeout_s = {cfg.timeout_s:g} s")
+            U = np.clip(sol.moves, 0.0, self.max_power)
+            status = Status.OK
+            self._plan, self._plan_t = U, t
+            u = U[0].copy()
+            pred_z = sol.top_view
+            iterations = sol.sqp_iterations
+            extra["qp_iterations"] = sol.iterations
+            extra["predicted_temperatures_C"] = self.ocp.temperatures(T, U)
+            extra["cost"] = sol.cost
+        except Exception as exc:  # noqa: BLE001 -- a controller must never crash the loop
+            extra["error"] = f"{type(exc).__name__}: {exc}"
+            shifted = self.shifted_plan(t)
+            if shifted is None:
+                status, u = Status.FALLBACK_ZERO, np.zeros(3)
+                pred_z = None
+            else:
+                status, u = Status.FALLBACK_SHIFTED, shifted[0].copy()
+                Tp = self.ocp.temperatures(T, shifted)
+                pred_z = self.ocp.static(Tp)[0] + self._bias
+                extra["predicted_temperatures_C"] = Tp
+        if not np.all(np.isfinite(u)):
+            status, u = Status.FALLBACK_ZERO, np.zeros(3)
+        if status is not Status.OK:
+            iterations = 0
+        u = np.clip(u, 0.0, self.max_power)
+        self._u_sent = u
+        prediction = None
+        if pred_z is not None:
+            prediction = np.column_stack([np.hypot(pred_z[:, 0], pred_z[:, 1]),
+                                          np.mod(np.arctan2(pred_z[:, 1], pred_z[:, 0]),
+                                                 2 * math.pi)])
+        return StepRecord(u=u, status=status, solve_time_s=time.perf_counter() - start,
+                          iterations=iterations, prediction=prediction, extra=extra)

@@ -1,0 +1,194 @@
+"""The NMPC's optimal control problem, multiple shooting condensed to a QP per SQP iteration.
+
+Multiple shooting over the prediction grid has the states ``T_1..T_p`` and the moves
+``u_0..u_{N-1}`` as variables, with the shooting constraints
+``T_{k+1} = T_amb + a (T_k - T_amb) + b u_k`` (inputs held after ``N``). These constraints
+are linear (the thermal model is discretised exactly), so eliminating the states
+(condensing) is exact and leaves a problem in the moves only:
+``T = T_free(T_0) + G U`` with a constant ``G``. The only nonlinearity is the static
+output map ``z(T)``; each SQP iteration linearises it (Gauss-Newton) and solves
+
+    min_U  1/2 U' H U + g' U   s.t.   0 <= U <= P_max,   G U <= T_max - T_free
+
+with
+
+* tracking ``sum_k || w (z(T_k) + d - r_k) ||^2`` (``w^2 = Q`` in degrees or radians,
+  ``d`` the output disturbance, ``r_k`` the reference top view at stage ``k``),
+* input variation ``sum_{j<N} || u_j - u_{j-1} ||_R^2`` (``u_{-1}`` = the last input sent),
+* input magnitude ``sum_{k<p} || u_k ||_S^2``.
+
+Where even zero power cannot keep a temperature below ``T_max`` (an estimate above it),
+the bound becomes the zero-power response, so that the QP is always feasible.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tcawrist.control.nmpc_config import NmpcConfig
+from tcawrist.control.nmpc_model import (
+    BufferedFunction,
+    ThermalModel,
+    check_model,
+    static_function,
+)
+from tcawrist.model.wrist import WristModel
+
+__all__ = ["CondensedOcp", "QpData"]
+
+
+@dataclass
+class QpData:
+    """One SQP iteration's QP and the trajectory it was linearised at.
+
+    Attributes
+    ----------
+    H, g
+        Hessian (3N x 3N) and gradient (3N) of the QP in the moves ``U``.
+    A, ub_a
+        Temperature constraints ``A U <= ub_a`` (3p rows).
+    temperatures
+        Predicted temperatures (p x 3, °C) at the linearisation point.
+    top_view
+        Predicted top view ``theta (cos phi, sin phi)`` (p x 2, rad), disturbance included.
+    cost
+        Cost at the linearisation point.
+    jacobian
+        ``d top_view / d U`` at the linearisation point (2p x 3N, rad/W).
+    """
+
+    H: np.ndarray
+    g: np.ndarray
+    A: np.ndarray
+    ub_a: np.ndarray
+    temperatures: np.ndarray
+    top_view: np.ndarray
+    cost: float
+    jacobian: np.ndarray
+
+
+class CondensedOcp:
+    """The condensed OCP of one model and configuration (matrices built once).
+
+    Parameters
+    ----------
+    model
+        The controller's model (derived variant).
+    config
+        NMPC settings.
+    """
+
+    def __init__(self, model: WristModel, config: NmpcConfig) -> None:
+        check_model(model)
+        self.model, self.config = model, config
+        self.p, self.N = config.prediction_steps, config.control_steps
+        self.thermal = ThermalModel.from_model(model, config.step_s)
+        self.max_power = (model.params.max_power_W if config.max_power_W is None
+                          else float(config.max_power_W))
+        self.max_temperature = (model.params.supply.max_temperature_C
+                                if config.max_temperature_C is None
+                                else float(config.max_temperature_C))
+        p, N = self.p, self.N
+        a, b = self.thermal.a, self.thermal.b
+        # E: stage inputs u_0..u_{p-1} from the moves (held after N)
+        E = np.zeros((3 * p, 3 * N))
+        for k in range(p):
+            j = min(k, N - 1)
+            E[3 * k:3 * k + 3, 3 * j:3 * j + 3] = np.eye(3)
+        # Gamma: T_k - T_free_k = sum_{j<k} a^(k-1-j) b u_j   (k = 1..p)
+        Gam = np.zeros((3 * p, 3 * p))
+        for k in range(1, p + 1):
+            for j in range(k):
+                Gam[3 * (k - 1):3 * k, 3 * j:3 * j + 3] = np.diag(a ** (k - 1 - j) * b)
+        self.G = Gam @ E
+        self.G3 = self.G.reshape(p, 3, 3 * N)
+        self.decay = np.stack([a ** k for k in range(1, p + 1)])  # (p, 3)
+        # input variation and magnitude
+        D = np.eye(3 * N) - np.eye(3 * N, k=-3)
+        Rb = np.tile(np.asarray(config.r_weight, float), N)
+        Sb = np.tile(np.asarray(config.s_weight, float), p)
+        self.D, self.Rb = D, Rb
+        self.H_rs = 2 * (D.T @ (Rb[:, None] * D) + E.T @ (Sb[:, None] * E))
+        self.Sb_moves = E.T @ Sb  # per-move S weight summed over held stages
+        self.w = config.angle_unit.scale * np.sqrt(np.asarray(config.q_weight, float))
+        self._w_rows = np.tile(self.w, p)
+        self._static = BufferedFunction(static_function(p))
+        self._static1 = BufferedFunction(static_function(1))
+        self._p_vec = np.asarray(model.p, float)
+
+    # ------------------------------------------------------------------ pieces
+    def free_response(self, T0: np.ndarray) -> np.ndarray:
+        """Zero-power temperatures at stages 1..p (p x 3, °C)."""
+        Ta = self.thermal.ambient
+        return Ta + self.decay * (np.asarray(T0, float) - Ta)
+
+    def temperatures(self, T0: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Predicted temperatures at stages 1..p (p x 3) under the moves ``U`` (N x 3)."""
+        return self.free_response(T0) + (self.G @ np.ravel(U)).reshape(self.p, 3)
+
+    def static(self, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Top view (p x 2, rad) and its Jacobians (p x 2 x 3) at stage temperatures."""
+        _, z, dz = self._static(np.asarray(T, float).T, self._p_vec)
+        z = z.T.copy()
+        dz = dz.reshape(2, self.p, 3).transpose(1, 0, 2).copy()
+        return z, dz
+
+    def top_view_of(self, T: np.ndarray) -> np.ndarray:
+        """Static top view (2, rad) of one temperature triple (°C)."""
+        return self._static1(T, self._p_vec)[1].ravel().copy()
+
+    def stage_inputs(self, U: np.ndarray) -> np.ndarray:
+        """Inputs at stages 0..p-1 (p x 3) of the moves ``U`` (N x 3)."""
+        U = np.asarray(U, float).reshape(self.N, 3)
+        idx = np.minimum(np.arange(self.p), self.N - 1)
+        return U[idx]
+
+    # ------------------------------------------------------------------ the QP
+    def qp(self, T0: np.ndarray, U: np.ndarray, ref: np.ndarray, u_prev: np.ndarray,
+           bias: np.ndarray) -> QpData:
+        """The Gauss-Newton QP linearised at the moves ``U``.
+
+        Parameters
+        ----------
+        T0
+            Temperatures now (°C).
+        U
+            Linearisation point: moves (N x 3, W).
+        ref
+            Reference top view at stages 1..p (p x 2, rad).
+        u_prev
+            Last input sent (W).
+        bias
+            Output disturbance added to the predicted top view (2, rad).
+        """
+        Uf = np.ravel(U)
+        T_free = self.free_response(T0)
+        T = T_free + (self.G @ Uf).reshape(self.p, 3)
+        z, C = self.static(T)
+        z = z + bias
+        e = self.w * (z - ref)  # (p, 2)
+        Jz = np.einsum("kij,kjn->kin", C, self.G3).reshape(2 * self.p, 3 * self.N)
+        J = self._w_rows[:, None] * Jz
+        r0 = e.ravel() - J @ Uf
+        H = 2 * (J.T @ J) + self.H_rs
+        dprev = np.zeros(3 * self.N)
+        dprev[:3] = u_prev
+        g = 2 * (J.T @ r0) - 2 * self.D.T @ (self.Rb * dprev)
+        du = self.D @ Uf - dprev
+        cost = float(e.ravel() @ e.ravel() + du @ (self.Rb * du) + Uf @ (self.Sb_moves * Uf))
+        ub = np.maximum(self.max_temperature - T_free, 0.0).ravel()
+        return QpData(H=H, g=g, A=self.G, ub_a=ub, temperatures=T, top_view=z, cost=cost,
+                      jacobian=Jz)
+
+    def cost(self, T0: np.ndarray, U: np.ndarray, ref: np.ndarray, u_prev: np.ndarray,
+             bias: np.ndarray) -> float:
+        """Exact (not linearised) cost of the moves ``U``."""
+        Uf = np.ravel(U)
+        z, _ = self.static(self.temperatures(T0, U))
+        e = self.w * (z + bias - ref)
+        dprev = np.zeros(3 * self.N)
+        dprev[:3] = u_prev
+        du = self.D @ Uf - dprev
+        return float(e.ravel() @ e.ravel() + du @ (self.Rb * du) + Uf @ (self.Sb_moves * Uf))
