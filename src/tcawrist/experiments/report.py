@@ -335,6 +335,7 @@ def write_report(res: dict[str, dict], out: Path, wall_s: float, quick: bool, jo
     md.append("\n## Not reproduced\n\nFig. \"demo2\" (the three-module arm) needs the "
               "multi-segment arm model, a separate piece of work.\n")
 
+    nums["task_wall_s"] = {k: r.get("wall_s") for k, r in res.items()}
     text = "\n".join(md) + "\n"
     (out / "report.md").write_text(text)
     (out / "results.json").write_text(json.dumps(nums, indent=2, default=float) + "\n")

@@ -67,11 +67,14 @@ def _decimate(a: np.ndarray, n: int = 1200) -> list:
 
 
 def _closed_loop_data(res: Any) -> dict[str, Any]:
-    pose = res.pose
-    return {"t": _decimate(res.t), "theta": _decimate(pose[:, 0]), "phi": _decimate(pose[:, 1]),
-            "ref_theta": _decimate(res.reference[:, 0]), "ref_phi": _decimate(res.reference[:, 1]),
-            "T_max": float(np.max(res.x[:, 4:7])) if res.x is not None else math.nan,
-            "u_max": float(np.max(res.u)), "metrics": res.metrics.to_dict(),
+    t0 = res.meta.get("metrics_from_s", 0.0)
+    k = res.t >= t0 - 1e-9  # the trajectory itself, after the lead-in
+    pose, ref = res.pose[k], res.reference[k]
+    return {"t": _decimate(res.t[k] - t0), "theta": _decimate(pose[:, 0]),
+            "phi": _decimate(pose[:, 1]),
+            "ref_theta": _decimate(ref[:, 0]), "ref_phi": _decimate(ref[:, 1]),
+            "T_max": float(np.max(res.x[:, 4:7])), "u_max": float(np.max(res.u)),
+            "metrics": res.metrics_from(t0).to_dict(), "lead_in_s": t0,
             "events": len(res.events),
             "not_ok_steps": int(sum(1 for s in res.status if s.value not in ("ok", "open_loop"))),
             "solve_ms_median": float(np.median(res.solve_time_s) * 1e3)}

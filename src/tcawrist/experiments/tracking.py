@@ -4,7 +4,14 @@ Every run: the controller's model is the nominal parameter set; the plant is its
 (:func:`~tcawrist.experiments.common.twin_of`) with the load and airflow of the case. The
 controller is told about the payload (the paper's operators knew what they mounted) but not
 about the airflow (the paper's robustness test). 150 g means two TCAs per side, as in the
-paper. Runs start at rest at the plant's static equilibrium.
+paper.
+
+**Lead-in.** Every run starts at rest at the plant's static equilibrium and first holds the
+reference's initial pose for ``LEAD_IN_S`` = 30 s (about 1.7 thermal time constants of
+`calibrated`); the trajectory then starts and the metrics cover the trajectory only. This is
+how a rig is operated (position, then run) and it is symmetric: each controller reaches the
+start pose with its own estimator. Starting the plant on the pose instead would hand the
+plant's temperatures to the PID (which needs none) but not to the NMPC's estimator.
 """
 
 from __future__ import annotations
@@ -20,7 +27,7 @@ from tcawrist.control.references import Trajectory, make_reference
 from tcawrist.experiments.common import make_controller, make_plant, twin_of
 from tcawrist.params import WristParams
 
-__all__ = ["Case", "TRACK_SIZES", "track_reference", "run_case", "matrix_cases",
+__all__ = ["Case", "LeadIn", "TRACK_SIZES", "track_reference", "run_case", "matrix_cases",
            "bandwidth_search", "workspace_runs"]
 
 #: Top-view sizes (deg) of the tracking references per preset family: the paper gives none.
@@ -33,6 +40,24 @@ TRACK_SIZES: dict[str, dict[str, dict[str, float]]] = {
                    "star": {"outer_deg": 25.0, "inner_deg": 10.0}},
 }
 PERIODS_S = {"circle": 60.0, "square": 60.0, "star": 90.0}
+LEAD_IN_S = 30.0
+
+
+@dataclass(frozen=True)
+class LeadIn:
+    """A trajectory preceded by ``hold_s`` seconds at its initial pose."""
+
+    inner: Trajectory
+    hold_s: float = LEAD_IN_S
+
+    @property
+    def duration(self) -> float:
+        """Hold plus the inner trajectory (s)."""
+        return self.hold_s + self.inner.duration
+
+    def at(self, t):  # noqa: ANN001, ANN201
+        """Reference at ``t`` (rad): the inner trajectory at ``max(t - hold_s, 0)``."""
+        return self.inner.at(np.maximum(np.asarray(t, float) - self.hold_s, 0.0))
 LOADS_G = (0.0, 50.0, 150.0)
 AIRFLOW_WIND_FACTOR = 1.5
 
@@ -81,16 +106,10 @@ def run_case(p: WristParams, case: Case, cycles: float = 1.0, seed: int = 0,
     ref = track_reference(p.name, case.trajectory, case.period_s, cycles)
     plant = make_plant(plant_p, seed=seed)
     ctrl = make_controller(case.controller, model_p)
-    return run_closed_loop(ctrl, plant, ref, ref.duration, x0=_start_on(plant.model, ref))
-
-
-def _start_on(model, ref: Trajectory) -> np.ndarray:  # noqa: ANN001
-    """Start at rest on the reference's first pose, holding it (the paper positions the
-    wrist before a run; without this every metric's maximum is the initial approach)."""
-    th, ph = (float(v) for v in ref.at(np.array(0.0)))
-    if th < 1e-6:
-        return settled_rest_state(model)
-    return steady_state_at(model, th, ph)
+    lead = LeadIn(ref)
+    res = run_closed_loop(ctrl, plant, lead, lead.duration, x0=settled_rest_state(plant.model))
+    res.meta["metrics_from_s"] = lead.hold_s
+    return res
 
 
 def matrix_cases(controllers: Iterable[str] = ("nmpc", "pid"),
@@ -108,19 +127,21 @@ def bandwidth_search(p: WristParams, controller: str = "nmpc", theta_deg: float 
     "Tracks" = the largest top-view error over the second cycle is at most
     ``tolerance_frac * theta`` (20 % of 15° = 3°), the criterion of
     :func:`tcawrist.analysis.audit.circle_frequency_limit_within`, so that the two compare
-    (a controller cannot beat that physical limit). Each run starts on the circle, holding its
-    first pose. Bisection in log-frequency; returns the frequency and the trials
+    (a controller cannot beat that physical limit). Each run holds the circle's first pose
+    for the lead-in. Bisection in log-frequency; returns the frequency and the
+    trials
     ``[(f, max_error_deg, ok), ...]``.
     """
     model_p, plant_p = _case_params(p, 0.0, False)
     trials = []
 
     def ok(f: float) -> bool:
-        ref = make_reference("bandwidth", theta_deg=theta_deg, frequency_hz=f, cycles=cycles)
+        ref = LeadIn(make_reference("bandwidth", theta_deg=theta_deg, frequency_hz=f,
+                                    cycles=cycles))
         plant = make_plant(plant_p)
         res = run_closed_loop(make_controller(controller, model_p), plant, ref, ref.duration,
-                              x0=_start_on(plant.model, ref))
-        m = res.metrics_from((cycles - 1) / f)
+                              x0=settled_rest_state(plant.model))
+        m = res.metrics_from(ref.hold_s + (cycles - 1) / f)
         err = math.degrees(m.topview_me)
         good = err <= tolerance_frac * theta_deg
         trials.append((f, err, good))
@@ -141,10 +162,13 @@ def workspace_runs(p: WristParams, controller: str = "nmpc") -> dict[str, Closed
     out = {}
     for name in ("steps", "sweep"):
         ref = make_reference(name)
+        hold = 0.0 if name == "steps" else LEAD_IN_S  # the sweep starts at 50°: go there first
+        lead = LeadIn(ref, hold)
         plant = make_plant(plant_p)
-        x0 = _start_on(plant.model, ref)  # straight for the steps, on the arc for the sweep
-        out[name] = run_closed_loop(make_controller(controller, model_p), plant, ref,
-                                    ref.duration, x0=x0)
+        res = run_closed_loop(make_controller(controller, model_p), plant, lead, lead.duration,
+                              x0=settled_rest_state(plant.model))
+        res.meta["metrics_from_s"] = hold
+        out[name] = res
     return out
 
 
