@@ -23,10 +23,13 @@ def register(app: typer.Typer) -> None:
         json_out: Annotated[Path | None, typer.Option(
             "--json", help="Also write the report as JSON here.")] = None,
     ) -> None:
-        """Thermal time constant, static reach under P <= P_max and T <= T_max, the physical
+        """What a parameter set can physically do, against the paper's claims.
+
+        Thermal time constant, static reach under P <= P_max and T <= T_max, the physical
         tracking-frequency limit of a circle (by linear programming over all admissible
-        inputs, not by trying a controller) and the power needed, against the paper's
-        claims (50 deg range, 0.04 Hz at 15 deg)."""
+        inputs, not by trying a controller) and the power needed; the claims checked are a
+        50 deg range and 0.04 Hz at 15 deg.
+        """
         from rich.console import Console
         from rich.table import Table
 

@@ -21,9 +21,12 @@ def register(app: typer.Typer) -> None:
         jobs: Annotated[int, typer.Option("--jobs", help="Worker processes (default: all "
                                           "cores).")] = 0,
     ) -> None:
-        """Run every experiment of the paper (model validation, workspace, bandwidth,
-        tracking matrix, mini wrist, audit) and write report.md, report.html, results.json,
-        figures/ and logs/ into --out, with the paper's numbers beside ours."""
+        """Regenerate the paper's tables and figures on the digital twin.
+
+        Runs every experiment (model validation, workspace, bandwidth, tracking matrix, mini
+        wrist, audit) and writes report.md, report.html, results.json, figures/ and logs/
+        into --out, with the paper's numbers beside ours.
+        """
         import os
         import time
 

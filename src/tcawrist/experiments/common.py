@@ -27,17 +27,20 @@ def make_plant(p: WristParams, dt: float = 0.1, method: str = "rk4", seed: int =
 
 
 def make_controller(kind: str, p: WristParams, dt: float = 0.1) -> Any:
-    """A PID or NMPC controller built on the model of parameter set ``p``."""
+    """A controller on the model of parameter set ``p``: ``pid``, ``nmpc`` (the paper's:
+    open-loop thermal estimate) or ``nmpc-ekf`` (temperatures corrected from the IMU)."""
     model = WristModel(p)
     if kind == "pid":
         from tcawrist.control.pid import PidController
 
         return PidController(model, dt=dt)
-    if kind == "nmpc":
+    if kind in ("nmpc", "nmpc-ekf"):
         from tcawrist.control.nmpc import NmpcController
+        from tcawrist.control.nmpc_config import EstimatorKind, NmpcConfig
 
-        return NmpcController(model, dt=dt)
-    raise ValueError(f"controller: expected pid or nmpc, got {kind!r}")
+        est = EstimatorKind.EKF if kind == "nmpc-ekf" else EstimatorKind.OPEN_LOOP
+        return NmpcController(model, NmpcConfig(estimator=est), dt=dt)
+    raise ValueError(f"controller: expected pid, nmpc or nmpc-ekf, got {kind!r}")
 
 
 #: Peak power (W) of the EXP#1-#4 sines when the fit record is missing.

@@ -36,14 +36,14 @@ def _imp(a: float, b: float) -> float:
     return 100.0 * (b - a) / b if b else math.nan
 
 
-def improvements(res: dict[str, dict], preset_prefix: str = "", loads=(0.0,), air=False
-                 ) -> tuple[float, float, float, float]:
-    """Mean NMPC-over-PID improvement (%) of the 4 metrics over trajectories and loads."""
+def improvements(res: dict[str, dict], preset_prefix: str = "", loads=(0.0,), air=False,
+                 controller: str = "nmpc") -> tuple[float, float, float, float]:
+    """Mean improvement (%) of ``controller`` over PID, 4 metrics, over trajectories/loads."""
     vals = []
     for load in loads:
         for traj in TRAJ:
             tag = f"{load:g}g-{'air' if air else 'still'}"
-            n = res.get(f"{preset_prefix}nmpc-{traj}-{tag}")
+            n = res.get(f"{preset_prefix}{controller}-{traj}-{tag}")
             p = res.get(f"{preset_prefix}pid-{traj}-{tag}")
             if n and p:
                 vals.append([_imp(n["metrics"][k], p["metrics"][k]) for k in _KEYS])
@@ -285,8 +285,16 @@ def write_report(res: dict[str, dict], out: Path, wall_s: float, quick: bool, jo
         nums[f"improvement_{name}"] = ours
         rows.append([name] + [f"{_f(o, 1)} ({_f(p, 1)})" for o, p in
                               zip(ours, pdata.IMPROVEMENT[name], strict=True)])
+    ekf = improvements(res, "", groups["airflow"][0], True, controller="nmpc-ekf")
+    if all(math.isfinite(v) for v in ekf):
+        nums["improvement_airflow_nmpc_ekf"] = ekf
+        rows.append(["airflow, NMPC + EKF (beyond the paper)"]
+                    + [f"{_f(o, 1)} ({_f(p, 1)})" for o, p in
+                       zip(ekf, pdata.IMPROVEMENT["airflow"], strict=True)])
     md.append(_table(["condition", "θ RMSE", "θ ME", "φ RMSE", "φ ME"], rows))
-    md.append("\nOurs (paper's). Positive = NMPC better.\n")
+    md.append("\nOurs (paper's). Positive = NMPC better. The paper's NMPC uses the open-loop "
+              "thermal model's temperature; the airflow it is not told about makes that "
+              "estimate drift. The last row corrects the temperatures from the IMU (EKF).\n")
     nums["tracking"] = {k: {"metrics": r["metrics"], "T_max": r["T_max"], "u_max": r["u_max"]}
                         for k, r in res.items() if r.get("kind") == "track"}
     _fig_top(res, [(t, "0g-still") for t in TRAJ], figs / "track_second_top.png",

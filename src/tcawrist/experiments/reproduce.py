@@ -49,6 +49,11 @@ def plan(quick: bool = False) -> list[Task]:
     for case in matrix_cases(loads_g=loads):
         tasks.append(Task("track", case.key, {"preset": MAIN_PRESET, "case": case,
                                               "cycles": cycles}))
+    # beyond the paper: the NMPC with the EKF temperature estimate, in airflow
+    for case in matrix_cases(controllers=("nmpc-ekf",), loads_g=loads):
+        if case.airflow:
+            tasks.append(Task("track", case.key, {"preset": MAIN_PRESET, "case": case,
+                                                  "cycles": cycles}))
     for ctrl in ("nmpc", "pid"):
         for traj, period in (("circle", 60.0), ("square", 60.0), ("star", 120.0)):
             from tcawrist.experiments.tracking import Case
