@@ -75,4 +75,6 @@ def test_tracking_case_respects_bounds(calibrated: params.WristParams) -> None:
     res = run_case(calibrated, Case("pid", "circle", load_g=50.0), cycles=0.5)
     assert res.u.max() <= calibrated.max_power_W + 1e-9 and res.u.min() >= 0
     assert res.x[:, 4:].max() <= calibrated.supply.max_temperature_C + 1e-6
-    assert math.degrees(res.metrics.theta_rmse) < 2.0
+    m = res.metrics_from(res.meta["metrics_from_s"])  # after the 30 s lead-in
+    assert res.meta["metrics_from_s"] == 30.0
+    assert math.degrees(m.theta_rmse) < 1.5

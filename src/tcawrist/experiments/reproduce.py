@@ -7,7 +7,6 @@ Results are deterministic: every plant is seeded and the integrators are fixed-s
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
