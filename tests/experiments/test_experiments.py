@@ -78,3 +78,13 @@ def test_tracking_case_respects_bounds(calibrated: params.WristParams) -> None:
     m = res.metrics_from(res.meta["metrics_from_s"])  # after the 30 s lead-in
     assert res.meta["metrics_from_s"] == 30.0
     assert math.degrees(m.theta_rmse) < 1.5
+
+
+def test_reproduction_tasks_are_deterministic() -> None:
+    from tcawrist.experiments.reproduce import Task, run_task
+
+    task = Task("track", "nmpc-square-0g-still", {"preset": "calibrated",
+                                                   "case": Case("nmpc", "square"),
+                                                   "cycles": 0.25})
+    a, b = run_task(task), run_task(task)
+    assert a["metrics"] == b["metrics"] and a["theta"] == b["theta"]
