@@ -1,0 +1,405 @@
+"""`tcawrist rig`: the physical rig (emulate, calibrate, run).
+
+Heavy imports live inside the commands so that ``tcawrist --help`` stays instant. The
+module also runs on its own (``python -m tcawrist.cli.rig emulate ...``), which the
+tests use to start the emulator in a subprocess.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+__all__ = ["register", "make_app", "parse_channels"]
+
+EXIT_FAULT = 1
+EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+
+
+def _fail(msg: str, code: int = EXIT_USAGE) -> None:
+    typer.secho(f"error: {msg}", fg=typer.colors.RED, err=True)
+    raise typer.Exit(code)
+
+
+def parse_channels(text: str) -> tuple[int, int, int]:
+    """``"0,1,2"`` -> ``(0, 1, 2)``: the firmware channels of TCA 1, 2, 3."""
+    try:
+        ch = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"--channels: expected three integers like 0,1,2, got {text!r}"
+                         ) from None
+    if len(ch) != 3 or len(set(ch)) != 3 or not all(0 <= c < 12 for c in ch):
+        raise ValueError(f"--channels: need three distinct channels in 0..11, got {text!r}")
+    return ch  # type: ignore[return-value]
+
+
+def _link_config(params_name: str, channels: str, duty_cap: float, boot_wait: float) -> Any:
+    from tcawrist import params
+    from tcawrist.hardware.link import LinkConfig
+
+    try:
+        p = params.load(params_name)
+    except params.ParameterError as exc:
+        _fail(f"--params: {exc}")
+    try:
+        return p, LinkConfig.from_params(p, channels=parse_channels(channels),
+                                         duty_cap=duty_cap, boot_wait_s=boot_wait)
+    except ValueError as exc:
+        _fail(str(exc))
+
+
+def make_app() -> typer.Typer:
+    """The ``rig`` sub-application."""
+    rig = typer.Typer(help="The physical rig: emulate it, calibrate the IMU, run a "
+                      "controller on it (docs/hardware.md).", no_args_is_help=True)
+
+    @rig.command()
+    def emulate(
+        speed: Annotated[float, typer.Option(
+            "--speed", help="Emulated seconds per wall second (1 = real time).")] = 1.0,
+        params: Annotated[str, typer.Option("--params", help="Twin parameters.")] = "twin",
+        link: Annotated[str | None, typer.Option(
+            "--link", help="Keep a symlink at this path pointing at the pty.")] = None,
+        drop: Annotated[float, typer.Option(
+            "--drop", help="Fraction of frames lost in each direction.")] = 0.0,
+        corrupt: Annotated[float, typer.Option(
+            "--corrupt", help="Fraction of bytes with a flipped bit, each direction.")] = 0.0,
+        delay_ms: Annotated[float, typer.Option(
+            "--delay-ms", help="Extra latency of every device frame (emulated ms).")] = 0.0,
+        die_after: Annotated[float | None, typer.Option(
+            "--die-after", help="Vanish after this many emulated seconds.")] = None,
+        replug_after: Annotated[float | None, typer.Option(
+            "--replug-after", help="Unplug after this many emulated s, come back on a new "
+            "pty (use with --link).")] = None,
+        replug_downtime: Annotated[float, typer.Option(
+            "--replug-downtime", help="Emulated seconds unplugged.")] = 1.0,
+        reboot_after: Annotated[float | None, typer.Option(
+            "--reboot-after", help="The MCU resets (hardware watchdog) after this many "
+            "emulated s; the port stays.")] = None,
+        imu_stall_after: Annotated[float | None, typer.Option(
+            "--imu-stall-after", help="The IMU stops after this many emulated s.")] = None,
+        silent: Annotated[bool, typer.Option(
+            "--silent", help="Answer nothing (no-handshake tests).")] = False,
+        no_dtr_reset: Annotated[bool, typer.Option(
+            "--no-dtr-reset", help="Opening the port does not reboot the board.")] = False,
+        boot_delay: Annotated[float, typer.Option(
+            "--boot-delay", help="Bootloader time after the DTR reset (emulated s).")] = 0.3,
+        protocol_version: Annotated[int, typer.Option(
+            "--protocol-version", help="Protocol version to announce.")] = 1,
+        mount_yaw: Annotated[float, typer.Option(
+            "--mount-yaw-deg", help="IMU turned about the plate normal, deg.")] = 0.0,
+        heading: Annotated[float, typer.Option(
+            "--heading-deg", help="Heading of the base in the IMU world, deg.")] = 0.0,
+        base_tilt: Annotated[float, typer.Option(
+            "--base-tilt-deg", help="Tilt of the base about world x, deg.")] = 0.0,
+        imu_noise: Annotated[float, typer.Option(
+            "--imu-noise-deg", help="IMU noise on each top-view component, deg.")] = 0.0,
+        settle: Annotated[float, typer.Option(
+            "--settle", help="Let the twin settle at zero power first (emulated s).")] = 0.0,
+        imu_pty: Annotated[bool, typer.Option(
+            "--imu-pty", help="Serve the N100 on a second pty (printed second).")] = False,
+        seed: Annotated[int, typer.Option("--seed", help="Seed of the fault injection.")] = 0,
+        trace: Annotated[Path | None, typer.Option(
+            "--trace", help="JSON-lines trace of received frames and applied duty.")] = None,
+    ) -> None:
+        """Serve the firmware protocol on a pseudo-terminal with the digital twin behind it.
+
+        Prints the pty path (and the IMU pty path with --imu-pty) on stdout, then runs
+        until killed or --die-after.
+        """
+        from tcawrist.hardware.emulator import EmulatorConfig, serve
+
+        try:
+            cfg = EmulatorConfig(
+                speed=speed, params=params, link_path=link, drop_fraction=drop,
+                corrupt_fraction=corrupt, delay_s=delay_ms / 1e3, die_after_s=die_after,
+                replug_after_s=replug_after, replug_downtime_s=replug_downtime,
+                reboot_after_s=reboot_after,
+                imu_stall_after_s=imu_stall_after, silent=silent,
+                dtr_reset=not no_dtr_reset, boot_delay_s=boot_delay,
+                protocol_version=protocol_version, mount_yaw_deg=mount_yaw,
+                base_heading_deg=heading, base_tilt_deg=base_tilt, imu_noise_deg=imu_noise,
+                settle_s=settle, imu_pty=imu_pty, seed=seed,
+                trace_path=str(trace) if trace else None)
+        except ValueError as exc:
+            _fail(str(exc))
+        try:
+            raise typer.Exit(serve(cfg))
+        except KeyboardInterrupt:
+            raise typer.Exit(0) from None
+
+    @rig.command()
+    def calibrate(
+        port: Annotated[str, typer.Option("--port", help="The Mega's serial port.")],
+        out: Annotated[Path, typer.Option("--out", help="Calibration file (.toml/.json).")
+                       ] = Path("calib.toml"),
+        seconds: Annotated[float, typer.Option(
+            "--seconds", help="How long to record the rest pose (s).")] = 3.0,
+        mount_yaw: Annotated[float | None, typer.Option(
+            "--mount-yaw-deg", help="Known IMU yaw on the plate, deg (else identified "
+            "with --probe-power, else 0).")] = None,
+        probe_power: Annotated[float, typer.Option(
+            "--probe-power", help="Identify the mounting yaw: heat TCA 1 with this power (W; "
+            "0 = do not).")] = 0.0,
+        probe_time: Annotated[float, typer.Option(
+            "--probe-time", help="How long to heat TCA 1 (s).")] = 10.0,
+        imu_port: Annotated[str | None, typer.Option(
+            "--imu-port", help="N100 on its own serial adapter.")] = None,
+        imu_baud: Annotated[int, typer.Option("--imu-baud", help="N100 baud rate.")] = 115200,
+        params: Annotated[str, typer.Option("--params", help="Rig parameters (R, V).")
+                          ] = "paper",
+        channels: Annotated[str, typer.Option("--channels", help="Channels of TCA 1,2,3.")
+                            ] = "0,1,2",
+        speed: Annotated[float, typer.Option(
+            "--speed", help="Only against 'rig emulate --speed': its time scale.")] = 1.0,
+        boot_wait: Annotated[float, typer.Option(
+            "--boot-wait", help="Wait for the boot HELLO_REPLY (s).")] = 3.0,
+    ) -> None:
+        """Record the rest pose at zero power (and optionally the mounting yaw)."""
+        import time
+
+        import numpy as np
+
+        from tcawrist.hardware.link import N100Reader, RigError, RigLink
+        from tcawrist.hardware.orientation import (
+            Calibration,
+            CalibrationError,
+            average_quaternion,
+        )
+
+        if not (seconds > 0 and speed > 0 and probe_power >= 0 and probe_time > 0):
+            _fail("--seconds, --speed and --probe-time must be > 0, --probe-power >= 0")
+        _, cfg = _link_config(params, channels, 0.8, boot_wait)
+        if out.suffix not in (".toml", ".json"):
+            _fail(f"--out: calibration files end in .toml or .json, got {out}")
+        imu = None
+        try:
+            with RigLink(port, cfg) as link:
+                if imu_port:
+                    imu = N100Reader(imu_port, imu_baud)
+                    imu.open()
+
+                def sample() -> Any:
+                    if imu is not None:
+                        a, _ = imu.latest()
+                        return None if a is None else a.quaternion
+                    tel, _ = link.latest()
+                    if tel is None or tel.imu_age_ms == 0xFFFF or tel.imu_age_ms > 100:
+                        return None
+                    return tel.quaternion
+
+                def record(dur: float, powers: Any) -> np.ndarray:
+                    qs, end = [], time.monotonic() + dur / speed
+                    while time.monotonic() < end:
+                        link.set_powers(powers)
+                        q = sample()
+                        if q is not None:
+                            qs.append(q)
+                        time.sleep(0.05 / speed)
+                    if len(qs) < 5:
+                        raise RigError("calibrate: fewer than 5 IMU samples: the IMU is stale "
+                                       "(check the N100 wiring and baud rate)")
+                    return np.asarray(qs)
+
+                typer.echo(f"recording the rest pose at zero power for {seconds:g} s ...")
+                qs = record(seconds, np.zeros(3))
+                rest, spread = average_quaternion(qs)
+                cal = Calibration(tuple(rest), samples=len(qs),
+                                  rest_spread_deg=math.degrees(spread),
+                                  note=f"rig calibrate on {port}, {time.strftime('%F %T')}")
+                yaw = 0.0 if mount_yaw is None else mount_yaw
+                if mount_yaw is None and probe_power > 0:
+                    typer.echo(f"heating TCA 1 with {probe_power:g} W for {probe_time:g} s to "
+                               f"find the mounting yaw ...")
+                    qh = record(probe_time, np.array([probe_power, 0.0, 0.0]))
+                    link.set_powers(np.zeros(3))
+                    th, ph = Calibration(tuple(rest)).pose(qh[-1])
+                    if th < math.radians(0.5):
+                        raise RigError(f"calibrate: heating TCA 1 bent the wrist by only "
+                                       f"{math.degrees(th):.2f}° (< 0.5°); raise --probe-power "
+                                       f"or --probe-time, or check the TCA wiring")
+                    # heating TCA 1 bends toward phi = 90° in plate axes
+                    yaw = (90.0 - math.degrees(ph) + 180.0) % 360.0 - 180.0
+                    typer.echo(f"TCA 1 bent {math.degrees(th):.2f}° toward "
+                               f"{math.degrees(ph):.1f}° in IMU axes: mounting yaw "
+                               f"{yaw:.1f}°")
+                cal = cal.replace_mount_yaw(yaw)
+        except (RigError, CalibrationError) as exc:
+            _fail(str(exc), EXIT_FAULT)
+        finally:
+            if imu is not None:
+                imu.close()
+        cal.save(out)
+        typer.echo(f"rest quaternion {np.round(cal.rest_quaternion, 5).tolist()} from "
+                   f"{cal.samples} samples (spread {cal.rest_spread_deg:.3f}°), mounting yaw "
+                   f"{cal.mount_yaw_deg:.1f}°; wrote {out}")
+
+    @rig.command()
+    def run(
+        port: Annotated[str, typer.Option("--port", help="The Mega's serial port.")],
+        controller: Annotated[str, typer.Option("--controller", help="pid or nmpc.")] = "pid",
+        trajectory: Annotated[str, typer.Option(
+            "--trajectory", help="circle, square, star, steps, sweep or bandwidth.")
+        ] = "circle",
+        duration: Annotated[float | None, typer.Option(
+            "--duration", help="Run length in s (default: the trajectory's).")] = None,
+        rate: Annotated[float, typer.Option("--rate", help="Control rate (Hz).")] = 10.0,
+        calibration: Annotated[Path | None, typer.Option(
+            "--calibration", help="IMU calibration file from 'rig calibrate'.")] = None,
+        out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("runs/rig"),
+        imu_port: Annotated[str | None, typer.Option(
+            "--imu-port", help="N100 on its own serial adapter instead of the Mega's "
+            "Serial1.")] = None,
+        imu_baud: Annotated[int, typer.Option("--imu-baud", help="N100 baud rate.")] = 115200,
+        model: Annotated[str, typer.Option(
+            "--model", help="Controller's model parameters (preset or TOML).")] = "paper",
+        channels: Annotated[str, typer.Option("--channels", help="Channels of TCA 1,2,3.")
+                            ] = "0,1,2",
+        duty_cap: Annotated[float, typer.Option(
+            "--duty-cap", help="Host duty limit (fraction; the firmware's 0.8 applies too).")
+        ] = 0.8,
+        option: Annotated[list[str], typer.Option(
+            "--option", "-o", help="Trajectory option key=value, e.g. radius_deg=4.")
+        ] = [],  # noqa: B006
+        reconnect: Annotated[float, typer.Option(
+            "--reconnect-s", help="After a lost port, try to reopen it for this long (s); 0 "
+            "ends the run at once.")] = 3.0,
+        stale_ms: Annotated[float, typer.Option(
+            "--stale-ms", help="Largest accepted IMU age (ms).")] = 100.0,
+        speed: Annotated[float, typer.Option(
+            "--speed", help="Only against 'rig emulate --speed': its time scale.")] = 1.0,
+        boot_wait: Annotated[float, typer.Option(
+            "--boot-wait", help="Wait for the boot HELLO_REPLY (s).")] = 3.0,
+    ) -> None:
+        """Run a controller on the rig; write a crash-safe CSV log, metrics JSON and PNG."""
+        import json
+
+        from rich.console import Console
+        from rich.live import Live
+
+        from tcawrist.cli.track import parse_options
+        from tcawrist.hardware.link import N100Reader, RigError, RigLink
+        from tcawrist.hardware.orientation import Calibration, CalibrationError
+        from tcawrist.hardware.rig import RigPlant, run_rig
+        from tcawrist.hardware.runlog import RunLog
+
+        if controller not in ("pid", "nmpc"):
+            _fail(f"--controller: expected pid or nmpc, got {controller!r}")
+        if not (math.isfinite(rate) and 0.5 <= rate <= 200):
+            _fail(f"--rate: must be in 0.5..200 Hz, got {rate}")
+        if duration is not None and not (math.isfinite(duration) and duration > 0):
+            _fail(f"--duration: must be > 0 s, got {duration}")
+        if not (speed > 0 and reconnect >= 0 and stale_ms > 0):
+            _fail("--speed and --stale-ms must be > 0, --reconnect-s >= 0")
+        try:
+            opts = parse_options(option)
+            from tcawrist.control.references import make_reference
+
+            ref = make_reference(trajectory, **opts)
+        except ValueError as exc:
+            _fail(str(exc))
+        dur = ref.duration if duration is None else duration
+        try:
+            cal = Calibration.load(calibration) if calibration else None
+        except CalibrationError as exc:
+            _fail(f"--calibration: {exc}")
+        mp, cfg = _link_config(model, channels, duty_cap, boot_wait)
+        dt = 1.0 / rate
+        console = Console(stderr=True)
+        if cal is None:
+            console.print("[yellow]warning[/]: no --calibration: the IMU's raw orientation is "
+                          "taken as the straight pose")
+            cal = Calibration()
+
+        from tcawrist.model import WristModel
+
+        cmodel = WristModel(mp)
+        if controller == "nmpc":
+            try:
+                from tcawrist.control.nmpc import NmpcController
+            except ImportError as exc:
+                _fail(f"--controller nmpc: not available ({exc}); use --controller pid")
+            ctrl: Any = NmpcController(cmodel, dt=dt)
+        else:
+            from tcawrist.control.pid import PidController
+
+            ctrl = PidController(cmodel, dt=dt)
+
+        out.mkdir(parents=True, exist_ok=True)
+        stem = f"rig_{trajectory}_{controller}"
+        imu = None
+        code = 0
+        try:
+            with RigLink(port, cfg) as link:
+                fw = ".".join(map(str, link.hello.firmware_version))  # type: ignore[union-attr]
+                console.print(f"connected to firmware {fw} on {port} (protocol "
+                              f"{link.hello.protocol_version}, cap "  # type: ignore[union-attr]
+                              f"{100 * link.cap_duty / 65535:.0f} %)")
+                if imu_port:
+                    imu = N100Reader(imu_port, imu_baud)
+                    imu.open()
+                plant = RigPlant(link, cal, dt, time_scale=speed, stale_s=stale_ms / 1e3,
+                                 reconnect_s=reconnect, imu=imu, model=cmodel)
+                meta = {"port": port, "imu_port": imu_port, "controller": controller,
+                        "trajectory": trajectory, "options": opts, "rate_Hz": rate,
+                        "duration_s": dur, "model_params": mp.name, "firmware": fw,
+                        "calibration": str(calibration) if calibration else None,
+                        "time_scale": speed}
+                with RunLog(out / f"{stem}.csv", meta=meta) as log, \
+                        Live(console=console, auto_refresh=False, transient=False) as live:
+                    # refreshed from the loop, after the powers of the period went out (an
+                    # auto-refresh thread would compete for the GIL at the period boundary)
+                    def status(row: dict[str, Any]) -> None:
+                        if int(round(row["t_s"] / dt)) % max(1, int(rate / 4)):
+                            return
+                        live.update(
+                            f"t {row['t_s']:7.1f}/{dur:g} s | θ {row['theta_deg']:6.2f}° "
+                            f"(ref {row['ref_theta_deg']:6.2f}°) φ {row['phi_deg']:6.1f}° "
+                            f"(ref {row['ref_phi_deg']:6.1f}°) | P "
+                            f"{row['P1_W']:.2f} {row['P2_W']:.2f} {row['P3_W']:.2f} W | T̂ max "
+                            f"{max(row['T1_C'], row['T2_C'], row['T3_C']):5.1f} °C | IMU age "
+                            f"{1e3 * row['imu_age_s']:4.0f} ms | faults 0x{int(row['faults']):02x}"
+                            f" | lost {int(row['frames_lost'])} | misses "
+                            f"{int(row['deadline_misses'])}", refresh=True)
+
+                    run_res = run_rig(ctrl, plant, ref, dur, log=log, on_period=status)
+                console.print()
+        except RigError as exc:
+            _fail(str(exc), EXIT_FAULT)
+        finally:
+            if imu is not None:
+                imu.close()
+        res = run_res.result
+        summary = run_res.summary()
+        js = out / f"{stem}_metrics.json"
+        js.write_text(json.dumps(summary, indent=2, default=str) + "\n")
+        png = res.top_view_plot(out / f"{stem}_top_view.png",
+                                title=f"rig: {trajectory}, {controller.upper()} at {rate:g} Hz "
+                                      f"({run_res.stop_reason})")
+        d = res.metrics.to_dict(degrees=True)
+        tm = run_res.timing
+        console.print(f"θ RMSE {d['theta_rmse_deg']:.3f}°, φ RMSE {d['phi_rmse_deg']:.3f}°, "
+                      f"top view RMSE {d['topview_rmse_deg']:.3f}° (measured pose); period "
+                      f"jitter p50 {1e3 * tm.p50_s:.2f} ms, p99 {1e3 * tm.p99_s:.2f} ms, "
+                      f"{tm.deadline_misses} deadline misses")
+        console.print(f"wrote {out / (stem + '.csv')}, {js} and {png}")
+        if not run_res.completed:
+            console.print(f"[red]run ended early[/]: {run_res.stop_reason}; zero power and "
+                          f"STOP were commanded")
+            code = EXIT_INTERRUPTED if run_res.stop_reason == "interrupted" else EXIT_FAULT
+        raise typer.Exit(code)
+
+    return rig
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``rig`` command group to ``app``."""
+    app.add_typer(make_app(), name="rig")
+
+
+if __name__ == "__main__":  # python -m tcawrist.cli.rig ...
+    make_app()(prog_name="tcawrist rig")

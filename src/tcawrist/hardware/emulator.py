@@ -1,0 +1,707 @@
+"""Rig emulator: the firmware's host protocol on a pseudo-terminal, a digital twin behind it.
+
+``tcawrist rig emulate`` opens a pseudo-terminal with :func:`os.openpty`, prints the
+slave's path (``/dev/pts/N``) on stdout and then behaves like the Mega running the
+tcawrist firmware (``docs/protocol.md``): HELLO_REPLY at boot and on HELLO, 12 channels,
+the hard duty cap, the 500 ms command watchdog, STOP / CLEAR_FAULTS / SET_CAPS with ACK,
+NAK plus zero output on every rejected frame, and TELEMETRY every 10 ms carrying the N100
+quaternion of the simulated end plate. Behind it runs the twin
+``SimulatedPlant(WristModel(load("twin")), dt=0.01, method="rk4")``, stepped every 10 ms
+of emulated time with the applied duty converted back to watts (``P = duty / 65535 *
+V^2 / R`` per channel).
+
+Emulated time runs ``speed`` times faster than the wall clock (``speed = 1``: real time).
+All times in :class:`EmulatorConfig` are *emulated* seconds. Opening the port is detected
+(the pty's hang-up state clears) and emulates the Mega's DTR auto-reset: the firmware
+state reboots and the boot HELLO_REPLY follows after ``boot_delay_s``; the twin's physical
+state carries on.
+
+Fault injection (for tests): drop a fraction of frames in each direction, flip bits in a
+fraction of bytes in each direction, delay every device frame, stop the IMU, answer
+nothing, announce another protocol version, die after some time, or "unplug" the device
+and reappear on a new pty (with ``link_path``, a stable symlink like
+``/dev/serial/by-id/...``, pointing at the current one).
+
+A JSON-lines trace (``trace_path``) records every host frame received and the duties
+applied after it, for tests to check what the device was last told.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import errno
+import json
+import math
+import os
+import select
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from tcawrist.hardware import protocol as proto
+from tcawrist.hardware.orientation import (
+    plate_quaternion,
+    quat_from_axis_angle,
+    quat_mul,
+    quat_to_euler,
+)
+
+__all__ = ["EmulatorConfig", "FirmwareState", "Emulator", "EmulatorProcess", "serve"]
+
+FIRMWARE_VERSION = (0, 1, 0)
+N_CHANNELS = 12
+HARD_DUTY_CAP = 52428
+IMU_STALE_MS = 100
+TICK_S = 0.01
+#: Ticks processed in one go before emulated time is made to slip (CPU overload).
+MAX_CATCH_UP_TICKS = 25
+#: RK4 substeps per 10 ms tick of the twin.
+RK4_SUBSTEPS = 5
+_LATCHED = 0xFFFF & ~int(proto.FaultFlag.IMU_STALE)
+
+
+@dataclass(frozen=True)
+class EmulatorConfig:
+    """What the emulator serves and which faults it injects (emulated seconds).
+
+    Attributes
+    ----------
+    speed
+        Emulated seconds per wall second (1 = real time).
+    params
+        Parameter set of the twin (preset or TOML path).
+    channels
+        Channel driving TCA 1, 2, 3.
+    protocol_version
+        Version byte sent in every frame and in HELLO_REPLY (wrong-version tests).
+    firmware_version, n_channels, hard_cap, cmd_timeout_ms, telemetry_period_ms
+        What the emulated firmware reports and enforces.
+    boot_delay_s
+        Time from the port being opened (DTR reset) to the boot HELLO_REPLY.
+    dtr_reset
+        Emulate the auto-reset on opening the port (False: board keeps running, the host
+        must send HELLO).
+    silent
+        Never send anything (no-handshake tests).
+    drop_fraction
+        Probability that a frame is lost, independently in each direction.
+    corrupt_fraction
+        Probability that a byte has one bit flipped, in each direction.
+    delay_s
+        Extra latency of every device frame.
+    imu_stall_after_s
+        The IMU stops producing frames at this emulated time (None: never).
+    die_after_s
+        Close the pty and exit at this emulated time (None: never).
+    replug_after_s, replug_downtime_s
+        Disappear at this time and reappear on a new pty after the downtime.
+    reboot_after_s
+        The MCU resets at this time as after a hardware-watchdog reset (the port stays;
+        outputs zero, HELLO_REPLY with WDRF after ``boot_delay_s``).
+    link_path
+        Symlink kept pointing at the current pty (None: none).
+    mount_yaw_deg
+        IMU turned by this angle about the plate normal.
+    base_heading_deg, base_tilt_deg
+        Orientation of the base in the IMU's world (heading, and a tilt about world x).
+    imu_noise_deg
+        White noise of the twin's IMU model on each top-view component.
+    settle_s
+        Let the twin settle at zero power for this long before serving (0: start exactly
+        at the straight rest state, as :class:`~tcawrist.sim.SimulatedPlant` does; the
+        twin's zero-power equilibrium is about 3.9° off straight).
+    imu_pty
+        Serve the N100 on a second pty (FDILink AHRS frames at 100 Hz, 115200 baud
+        nominal), as when the IMU is wired to the PC; the firmware then has no IMU
+        (telemetry ``imu_age_ms = 65535``, IMU_STALE set).
+    seed
+        Seed of the fault injection and IMU noise.
+    trace_path
+        JSON-lines trace file (None: none).
+    """
+
+    speed: float = 1.0
+    params: str = "twin"
+    channels: tuple[int, int, int] = (0, 1, 2)
+    protocol_version: int = proto.PROTOCOL_VERSION
+    firmware_version: tuple[int, int, int] = FIRMWARE_VERSION
+    n_channels: int = N_CHANNELS
+    hard_cap: int = HARD_DUTY_CAP
+    cmd_timeout_ms: int = proto.CMD_TIMEOUT_MS_DEFAULT
+    telemetry_period_ms: int = 10
+    boot_delay_s: float = 0.3
+    dtr_reset: bool = True
+    silent: bool = False
+    drop_fraction: float = 0.0
+    corrupt_fraction: float = 0.0
+    delay_s: float = 0.0
+    imu_stall_after_s: float | None = None
+    die_after_s: float | None = None
+    replug_after_s: float | None = None
+    replug_downtime_s: float = 1.0
+    reboot_after_s: float | None = None
+    link_path: str | None = None
+    mount_yaw_deg: float = 0.0
+    base_heading_deg: float = 0.0
+    base_tilt_deg: float = 0.0
+    imu_noise_deg: float = 0.0
+    settle_s: float = 0.0
+    imu_pty: bool = False
+    seed: int = 0
+    trace_path: str | None = None
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.speed) and 0 < self.speed <= 100):
+            raise ValueError(f"EmulatorConfig.speed must be in (0, 100], got {self.speed}")
+        for name in ("drop_fraction", "corrupt_fraction"):
+            v = getattr(self, name)
+            if not 0 <= v < 1:
+                raise ValueError(f"EmulatorConfig.{name} must be in [0, 1), got {v}")
+        for name in ("delay_s", "boot_delay_s", "replug_downtime_s", "settle_s"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"EmulatorConfig.{name} must be >= 0 s")
+        if len(set(self.channels)) != 3 or not all(0 <= c < self.n_channels
+                                                   for c in self.channels):
+            raise ValueError(f"EmulatorConfig.channels must be 3 distinct channels in "
+                             f"0..{self.n_channels - 1}, got {self.channels}")
+        if not 1 <= self.telemetry_period_ms <= 1000:
+            raise ValueError("EmulatorConfig.telemetry_period_ms must be in 1..1000")
+
+
+@dataclass
+class FirmwareState:
+    """The emulated firmware's RAM (reset at every boot)."""
+
+    n_channels: int = N_CHANNELS
+    hard_cap: int = HARD_DUTY_CAP
+    duties: list[int] = field(default_factory=list)
+    caps: list[int] = field(default_factory=list)
+    faults: int = 0
+    armed: bool = False
+    last_cmd_ms: int = 0
+    tx_seq: int = 0
+    last_rx_seq: int = 0
+    rx_rejected: int = 0
+    reset_cause: int = int(proto.ResetCause.POWER_ON)
+
+    def __post_init__(self) -> None:
+        self.duties = [0] * self.n_channels
+        self.caps = [self.hard_cap] * self.n_channels
+
+    def zero(self) -> None:
+        """All outputs off, watchdog disarmed."""
+        self.duties = [0] * self.n_channels
+        self.armed = False
+
+
+class Emulator:
+    """The emulated device. Call :meth:`open` then :meth:`serve` (blocks until it dies).
+
+    Parameters
+    ----------
+    config
+        :class:`EmulatorConfig`.
+    out
+        Where the pty path is printed (stdout by default).
+    """
+
+    def __init__(self, config: EmulatorConfig, out: TextIO | None = None) -> None:
+        from tcawrist.model import WristModel
+        from tcawrist.params import load
+        from tcawrist.sim import ImuModel, SimulatedPlant
+
+        self.cfg = config
+        self.out = out or sys.stdout
+        self.params = load(config.params)
+        self.p_max = self.params.max_power_W
+        # 5 RK4 substeps of 2 ms: within 3e-5 deg of 20 substeps on a 30 s heating
+        # sequence, at 70 % of the CPU time (the emulator must keep up at --speed > 1)
+        self.plant = SimulatedPlant(WristModel(self.params), dt=TICK_S, method="rk4",
+                                    substeps=RK4_SUBSTEPS,
+                                    imu=ImuModel(noise_deg=config.imu_noise_deg),
+                                    seed=config.seed)
+        self.pose = self.plant.reset()
+        for _ in range(int(round(config.settle_s / TICK_S))):
+            self.pose = self.plant.step(np.zeros(3))
+        self.rng = np.random.default_rng(config.seed)
+        self.q_base = quat_mul(
+            quat_from_axis_angle((0, 0, 1), math.radians(config.base_heading_deg)),
+            quat_from_axis_angle((1, 0, 0), math.radians(config.base_tilt_deg)))
+        self.q_mount = quat_from_axis_angle((0, 0, 1), math.radians(config.mount_yaw_deg))
+        self.fw = self._new_firmware(int(proto.ResetCause.POWER_ON))
+        self.decoder = proto.Decoder()
+        self.master: int | None = None
+        self.slave_path: str | None = None
+        self.connected = False
+        self.booting_until: float | None = None  # emulated time of the boot HELLO_REPLY
+        self.boot_ms0 = 0.0  # emulated time (s) of the last boot: millis() origin
+        self.outq: deque[tuple[float, bytes]] = deque()
+        self.imu_last_t = 0.0
+        self.imu_q = (1.0, 0.0, 0.0, 0.0)
+        self.imu_euler = (0.0, 0.0, 0.0)
+        self.stats = {"ticks": 0, "rx_frames": 0, "rx_rejected": 0, "tx_frames": 0,
+                      "tx_dropped": 0, "rx_dropped": 0, "overruns": 0, "boots": 0}
+        self._trace: TextIO | None = None
+        self._rxbuf = bytearray()
+        self._t_emu = 0.0
+        self.imu_master: int | None = None
+        self.imu_path: str | None = None
+
+    # ------------------------------------------------------------------ plumbing
+    def _new_firmware(self, reset_cause: int) -> FirmwareState:
+        fw = FirmwareState(self.cfg.n_channels, self.cfg.hard_cap)
+        fw.reset_cause = reset_cause
+        if reset_cause & proto.ResetCause.WATCHDOG:
+            fw.faults |= int(proto.FaultFlag.HW_WATCHDOG_RESET)
+        if reset_cause & proto.ResetCause.BROWN_OUT:
+            fw.faults |= int(proto.FaultFlag.BROWNOUT_RESET)
+        return fw
+
+    def open(self) -> str:
+        """Create the pty (and the symlink); print and return the slave path."""
+        master, slave = os.openpty()
+        self.slave_path = os.ttyname(slave)
+        os.close(slave)  # the host's open/close is then visible as the hang-up state
+        os.set_blocking(master, False)
+        self.master = master
+        self._poll = select.poll()
+        self._poll.register(master, select.POLLIN)
+        if self.cfg.link_path:
+            link = Path(self.cfg.link_path)
+            tmp = link.with_name(link.name + ".tmp")
+            if tmp.is_symlink() or tmp.exists():
+                tmp.unlink()
+            tmp.symlink_to(self.slave_path)
+            tmp.replace(link)
+        if self.cfg.trace_path and self._trace is None:
+            self._trace = open(self.cfg.trace_path, "a", buffering=1)  # noqa: SIM115
+        print(self.slave_path, file=self.out, flush=True)
+        if self.cfg.imu_pty and self.imu_master is None:
+            im, isl = os.openpty()
+            self.imu_path = os.ttyname(isl)
+            os.close(isl)
+            os.set_blocking(im, False)
+            self.imu_master = im
+            self._imu_poll = select.poll()
+            self._imu_poll.register(im, select.POLLOUT)
+            print(self.imu_path, file=self.out, flush=True)
+        return self.slave_path
+
+    def _write_imu(self, t_emu: float) -> None:
+        from tcawrist.hardware.n100 import N100Ahrs, encode_n100
+
+        if self.imu_master is None:
+            return
+        res = self._imu_poll.poll(0)
+        if res and res[0][1] & select.POLLHUP:
+            return  # nobody has the IMU port open
+        r, p, h = self.imu_euler
+        frame = encode_n100(N100Ahrs(roll=r, pitch=p, heading=h, quaternion=self.imu_q,
+                                     timestamp_us=int(t_emu * 1e6),
+                                     seq=self.stats["ticks"] & 0xFF))
+        try:
+            os.write(self.imu_master, self._corrupt(frame))
+        except (BlockingIOError, OSError):
+            pass
+
+    def _close_pty(self) -> None:
+        if self.master is not None:
+            os.close(self.master)
+            self.master = None
+        self.connected = False
+
+    def _trace_event(self, **items: Any) -> None:
+        if self._trace is not None:
+            items.setdefault("t", round(self._t_emu, 4))
+            self._trace.write(json.dumps(items) + "\n")
+
+    def millis(self, t_emu: float) -> int:
+        """Device millisecond counter at emulated time ``t_emu``."""
+        return max(0, round((t_emu - self.boot_ms0) * 1000.0)) & 0xFFFFFFFF
+
+    def _send(self, msg: Any, t_emu: float) -> None:
+        """Encode with the device's seq and queue for delivery after the delay."""
+        if self.cfg.silent or self.booting_until is not None:
+            return
+        m = msg if msg.seq == self.fw.tx_seq else dataclasses.replace(msg, seq=self.fw.tx_seq)
+        self.fw.tx_seq = (self.fw.tx_seq + 1) & 0xFF
+        frame = proto.encode(m, version=self.cfg.protocol_version)
+        self.outq.append((t_emu + self.cfg.delay_s, frame))
+
+    def _flush_out(self, t_emu: float) -> None:
+        while self.outq and self.outq[0][0] <= t_emu:
+            _, frame = self.outq.popleft()
+            if not self.connected or self.master is None:
+                continue
+            if self.cfg.drop_fraction and self.rng.random() < self.cfg.drop_fraction:
+                self.stats["tx_dropped"] += 1
+                continue
+            frame = self._corrupt(frame)
+            try:
+                os.write(self.master, frame)
+                self.stats["tx_frames"] += 1
+            except BlockingIOError:
+                self.stats["tx_dropped"] += 1  # like the firmware: drop when TX is full
+            except OSError as exc:
+                if exc.errno != errno.EIO:
+                    raise
+                self.connected = False
+
+    def _corrupt(self, data: bytes) -> bytes:
+        f = self.cfg.corrupt_fraction
+        if not f:
+            return data
+        hit = self.rng.random(len(data)) < f
+        if not hit.any():
+            return data
+        b = bytearray(data)
+        for i in np.flatnonzero(hit):
+            b[i] ^= 1 << int(self.rng.integers(8))
+        return bytes(b)
+
+    # ------------------------------------------------------------------ firmware
+    def boot(self, t_emu: float, reset_cause: int) -> None:
+        """(Re)start the firmware: outputs zero, RAM reset, HELLO_REPLY after the delay."""
+        self.fw = self._new_firmware(reset_cause)
+        self.decoder = proto.Decoder()
+        self._rxbuf.clear()
+        self.outq.clear()
+        self.booting_until = t_emu + self.cfg.boot_delay_s
+        self.stats["boots"] += 1
+        self._trace_event(event="boot", reset_cause=reset_cause)
+
+    def _finish_boot(self, t_emu: float) -> None:
+        self.booting_until = None
+        self.boot_ms0 = t_emu
+        self._send_hello_reply(t_emu)
+
+    def _send_hello_reply(self, t_emu: float) -> None:
+        c = self.cfg
+        self._send(proto.HelloReply(
+            protocol_version=c.protocol_version, firmware_version=c.firmware_version,
+            n_channels=c.n_channels, max_duty=c.hard_cap, cmd_timeout_ms=c.cmd_timeout_ms,
+            telemetry_period_ms=c.telemetry_period_ms,
+            reset_cause=proto.ResetCause(self.fw.reset_cause)), t_emu)
+
+    def _reject(self, frame: bytes, code: int, t_emu: float) -> None:
+        fw = self.fw
+        fw.rx_rejected = min(fw.rx_rejected + 1, 0xFFFF)
+        self.stats["rx_rejected"] += 1
+        seq = typ = 0
+        try:
+            body = proto.cobs_decode(frame)
+            if len(body) >= 3:
+                typ, seq = body[1], body[2]
+        except proto.ProtocolError:
+            pass
+        fw.zero()
+        fw.faults |= int(proto.FaultFlag.PROTOCOL_ERROR)
+        self._send(proto.Nak(nak_seq=seq, nak_type=typ, code=int(code)), t_emu)
+        self._trace_event(rx="REJECTED", code=int(code), duties=list(fw.duties))
+
+    def handle(self, msg: Any, t_emu: float) -> None:
+        """Apply one valid host message (the firmware's ``handle``)."""
+        fw = self.fw
+        fw.last_rx_seq = msg.seq
+        now_ms = self.millis(t_emu)
+        if isinstance(msg, proto.Hello):
+            fw.zero()
+            self._send_hello_reply(t_emu)
+        elif isinstance(msg, proto.SetPowers):
+            if len(msg.duties) > fw.n_channels:
+                self._nak_count(msg, t_emu)
+            else:
+                for i in range(fw.n_channels):
+                    want = msg.duties[i] if i < len(msg.duties) else 0
+                    if want > fw.caps[i]:
+                        want = fw.caps[i]
+                        fw.faults |= int(proto.FaultFlag.DUTY_CAPPED)
+                    fw.duties[i] = want
+                fw.armed = True
+                fw.last_cmd_ms = now_ms
+        elif isinstance(msg, proto.Heartbeat):
+            if fw.armed:
+                fw.last_cmd_ms = now_ms
+        elif isinstance(msg, proto.Stop):
+            fw.zero()
+            self._send(proto.Ack(acked_seq=msg.seq, acked_type=int(msg.TYPE)), t_emu)
+        elif isinstance(msg, proto.ClearFaults):
+            fw.faults &= ~_LATCHED
+            self._send(proto.Ack(acked_seq=msg.seq, acked_type=int(msg.TYPE)), t_emu)
+        elif isinstance(msg, proto.SetCaps):
+            if len(msg.duties) > fw.n_channels:
+                self._nak_count(msg, t_emu)
+            else:
+                for i, c in enumerate(msg.duties):
+                    fw.caps[i] = min(c, fw.hard_cap)
+                    fw.duties[i] = min(fw.duties[i], fw.caps[i])
+                self._send(proto.Ack(acked_seq=msg.seq, acked_type=int(msg.TYPE)), t_emu)
+        else:  # device -> host type received
+            fw.zero()
+            fw.faults |= int(proto.FaultFlag.PROTOCOL_ERROR)
+            self._send(proto.Nak(nak_seq=msg.seq, nak_type=int(msg.TYPE),
+                                 code=int(proto.NakCode.UNKNOWN_TYPE)), t_emu)
+        self._trace_event(rx=msg.TYPE.name, seq=msg.seq,
+                          req=list(getattr(msg, "duties", ())) or None,
+                          duties=list(fw.duties))
+
+    def _nak_count(self, msg: Any, t_emu: float) -> None:
+        self.fw.zero()
+        self.fw.faults |= int(proto.FaultFlag.PROTOCOL_ERROR)
+        self._send(proto.Nak(nak_seq=msg.seq, nak_type=int(msg.TYPE),
+                             code=int(proto.NakCode.BAD_CHANNEL_COUNT)), t_emu)
+
+    def _receive(self, data: bytes, t_emu: float) -> None:
+        if self.booting_until is not None:
+            return  # the bootloader swallows what it gets
+        data = self._corrupt(data)
+        self._rxbuf += data
+        while True:
+            z = self._rxbuf.find(b"\x00")
+            if z < 0:
+                if len(self._rxbuf) > 4 * proto.MAX_FRAME:  # garbage without delimiter
+                    del self._rxbuf[: -proto.MAX_FRAME]
+                return
+            frame = bytes(self._rxbuf[: z + 1])
+            del self._rxbuf[: z + 1]
+            if len(frame) == 1:
+                continue
+            if self.cfg.drop_fraction and self.rng.random() < self.cfg.drop_fraction:
+                self.stats["rx_dropped"] += 1
+                continue
+            before = self.decoder.frames_rejected
+            before_reasons = dict(self.decoder.reasons)
+            msgs = self.decoder.feed(frame)
+            if self.decoder.frames_rejected != before:
+                code = next((c for c, n in self.decoder.reasons.items()
+                             if n != before_reasons.get(c, 0)), proto.NakCode.BAD_FRAMING)
+                self._reject(frame[:-1], int(code), t_emu)
+            for m in msgs:
+                self.stats["rx_frames"] += 1
+                self.handle(m, t_emu)
+
+    def tick(self, t_emu: float, telemetry: bool = True) -> None:
+        """One 10 ms period: watchdog, twin step with the applied power, IMU, telemetry."""
+        fw, c = self.fw, self.cfg
+        now_ms = self.millis(t_emu)
+        if fw.armed and (now_ms - fw.last_cmd_ms) >= c.cmd_timeout_ms:
+            fw.zero()
+            fw.faults |= int(proto.FaultFlag.WATCHDOG_TRIPPED)
+            self._trace_event(event="watchdog", duties=list(fw.duties))
+        u = np.array([fw.duties[ch] for ch in c.channels], float) / proto.DUTY_FULL_SCALE
+        self.pose = self.plant.step(u * self.p_max)
+        self.stats["ticks"] += 1
+        stalled = c.imu_stall_after_s is not None and t_emu >= c.imu_stall_after_s
+        if not stalled:
+            qp = plate_quaternion(*self.pose)
+            q = quat_mul(quat_mul(self.q_base, qp), self.q_mount)
+            self.imu_q = tuple(float(v) for v in q)
+            self.imu_euler = quat_to_euler(q)
+            self.imu_last_t = t_emu
+        age_ms = int(round((t_emu - self.imu_last_t) * 1000))
+        if c.imu_pty:
+            if not stalled:
+                self._write_imu(t_emu)
+            age_ms = 0xFFFF  # the Mega itself has no IMU
+        if age_ms > IMU_STALE_MS:
+            fw.faults |= int(proto.FaultFlag.IMU_STALE)
+        else:
+            fw.faults &= ~int(proto.FaultFlag.IMU_STALE)
+        if telemetry and self.booting_until is None:
+            self._send(proto.Telemetry(
+                time_ms=now_ms, faults=proto.FaultFlag(fw.faults), last_rx_seq=fw.last_rx_seq,
+                rx_rejected=fw.rx_rejected,
+                imu_age_ms=0xFFFF if c.imu_pty else min(age_ms, 0xFFFE),
+                imu_timestamp_us=0 if c.imu_pty else int(self.imu_last_t * 1e6),
+                quaternion=(1.0, 0.0, 0.0, 0.0) if c.imu_pty else self.imu_q,
+                euler=(0.0, 0.0, 0.0) if c.imu_pty else self.imu_euler,
+                duties=tuple(fw.duties), seq=fw.tx_seq), t_emu)
+
+    # ------------------------------------------------------------------ main loop
+    def _poll_connection(self, t_emu: float) -> bool:
+        """Update :attr:`connected` from the pty's hang-up state; True if bytes wait."""
+        res = self._poll.poll(0)
+        hup = bool(res and res[0][1] & select.POLLHUP)
+        readable = bool(res and res[0][1] & select.POLLIN)
+        if hup and self.connected:
+            self.connected = False
+            self._trace_event(event="host_closed")
+        elif not hup and not self.connected:
+            self.connected = True
+            self._trace_event(event="host_opened")
+            if self.cfg.dtr_reset:
+                self.boot(t_emu, int(proto.ResetCause.EXTERNAL))
+        return readable and not hup
+
+    def serve(self) -> int:
+        """Run until ``die_after_s`` (or forever); returns the exit status (0)."""
+        if self.master is None:
+            self.open()
+        c = self.cfg
+        wall0 = time.monotonic()
+        next_tick = TICK_S
+        replug_at = c.replug_after_s
+        reboot_at = c.reboot_after_s
+        period_ticks = max(1, int(round(c.telemetry_period_ms / 10)))
+        try:
+            while True:
+                t_emu = (time.monotonic() - wall0) * c.speed
+                self._t_emu = t_emu
+                if c.die_after_s is not None and t_emu >= c.die_after_s:
+                    self._trace_event(event="die", duties=list(self.fw.duties))
+                    return 0
+                if replug_at is not None and t_emu >= replug_at:
+                    self._trace_event(event="unplug", duties=list(self.fw.duties))
+                    self._close_pty()
+                    self.fw.zero()  # USB power lost: the MCU is off
+                    while (time.monotonic() - wall0) * c.speed < replug_at + c.replug_downtime_s:
+                        time.sleep(0.005)
+                    replug_at = None
+                    t_emu = (time.monotonic() - wall0) * c.speed
+                    self.boot(t_emu, int(proto.ResetCause.POWER_ON))
+                    self.booting_until = t_emu + c.boot_delay_s
+                    self.open()
+                    continue
+                if reboot_at is not None and t_emu >= reboot_at:
+                    reboot_at = None
+                    self.boot(t_emu, int(proto.ResetCause.WATCHDOG))
+                readable = self._poll_connection(t_emu)
+                if readable:
+                    try:
+                        data = os.read(self.master, 4096)  # type: ignore[arg-type]
+                    except (BlockingIOError, InterruptedError):
+                        data = b""
+                    except OSError as exc:
+                        if exc.errno != errno.EIO:
+                            raise
+                        data = b""
+                    if data:
+                        self._receive(data, t_emu)
+                due = int((t_emu - next_tick) // TICK_S) + 1 if next_tick <= t_emu else 0
+                if due > MAX_CATCH_UP_TICKS:
+                    # cannot keep up (CPU): let emulated time slip instead of bursting
+                    slip = (due - 1) * TICK_S
+                    wall0 += slip / c.speed
+                    t_emu -= slip
+                    self.stats["overruns"] += 1
+                while next_tick <= t_emu:
+                    self._t_emu = next_tick
+                    if self.booting_until is not None and next_tick >= self.booting_until:
+                        self._finish_boot(next_tick)  # on a tick: millis() starts at 0
+                    self.tick(next_tick, self.stats["ticks"] % period_ticks == 0)
+                    next_tick += TICK_S
+                self._t_emu = t_emu
+                self._flush_out(t_emu)
+                wait_wall = max(0.0, (next_tick - t_emu) / c.speed)
+                if self.outq:
+                    wait_wall = min(wait_wall, max(0.0, (self.outq[0][0] - t_emu) / c.speed))
+                if self.connected:
+                    self._poll.poll(min(wait_wall, 0.02) * 1000)
+                else:
+                    time.sleep(min(wait_wall, 0.002))
+        finally:
+            self._close_pty()
+            if self.imu_master is not None:
+                os.close(self.imu_master)
+                self.imu_master = None
+            if c.link_path and Path(c.link_path).is_symlink():
+                Path(c.link_path).unlink()
+            self._trace_event(event="exit", duties=list(self.fw.duties), stats=self.stats)
+            if self._trace is not None:
+                self._trace.close()
+            print(f"emulator: exit after {self._t_emu:.2f} s emulated; {self.stats}",
+                  file=sys.stderr, flush=True)
+
+
+def serve(config: EmulatorConfig, out: TextIO | None = None) -> int:
+    """Build an :class:`Emulator`, print its pty path and serve until it dies."""
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        # SIGTERM -> SystemExit, so that the pty, symlink and trace are closed properly
+        signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+    emu = Emulator(config, out)
+    emu.open()
+    return emu.serve()
+
+
+class EmulatorProcess:
+    """``tcawrist rig emulate`` in a subprocess (for tests, benchmarks and scripts).
+
+    Parameters
+    ----------
+    *args
+        Command-line options of ``rig emulate`` (``"--speed", "5"``, ...).
+    start_timeout_s
+        How long to wait for the pty path(s) on stdout.
+
+    Attributes
+    ----------
+    path : str
+        The device pty.
+    imu_path : str or None
+        The IMU pty (with ``--imu-pty``).
+
+    Examples
+    --------
+    >>> with EmulatorProcess("--speed", "5") as emu:  # doctest: +SKIP
+    ...     link = RigLink(emu.path)
+    """
+
+    def __init__(self, *args: str, start_timeout_s: float = 30.0) -> None:
+        import subprocess
+
+        self.args = [str(a) for a in args]
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "tcawrist.cli.rig", "emulate", *self.args],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        self._out = b""
+        self.path = self._readline(start_timeout_s)
+        self.imu_path = self._readline(start_timeout_s) if "--imu-pty" in self.args else None
+
+    def _readline(self, timeout: float) -> str:
+        assert self.proc.stdout is not None
+        fd = self.proc.stdout.fileno()
+        end = time.monotonic() + timeout
+        while b"\n" not in self._out and time.monotonic() < end:
+            if select.select([fd], [], [], max(0.0, end - time.monotonic()))[0]:
+                chunk = os.read(fd, 4096)
+                if not chunk:
+                    break
+                self._out += chunk
+        raw, _, self._out = self._out.partition(b"\n")
+        line = raw.decode(errors="replace").strip()
+        if not line.startswith("/"):
+            self.kill()
+            err = self.proc.stderr.read().decode(errors="replace") if self.proc.stderr else ""
+            raise RuntimeError(f"emulator did not start (args {self.args}): {line!r} {err}")
+        return line
+
+    def alive(self) -> bool:
+        """Whether the process still runs."""
+        return self.proc.poll() is None
+
+    def kill(self) -> None:
+        """Terminate the process (idempotent)."""
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(5)
+            except Exception:  # noqa: BLE001
+                self.proc.kill()
+                self.proc.wait(5)
+
+    def __enter__(self) -> EmulatorProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.kill()
+        for f in (self.proc.stdout, self.proc.stderr):
+            if f is not None:
+                f.close()

@@ -1,0 +1,394 @@
+"""Closed loop over the serial link against the emulated rig, with injected faults.
+
+The emulator runs 4x faster than real time (``--speed 4``; ``RigPlant(time_scale=4)``), so
+30 s of rig time take 7.5 s. The reference is the simulation of the same controller on the
+same twin (``run_closed_loop`` with ``SimulatedPlant(twin)``, powers capped at 80 % like
+the firmware): over the link the tracking error must stay within 0.1° (RMSE of theta and
+of the top-view distance) of it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tcawrist.control.references import make_reference
+from tcawrist.hardware.emulator import EmulatorProcess
+from tcawrist.hardware.link import RigLink
+from tcawrist.hardware.orientation import Calibration
+from tcawrist.hardware.rig import RigPlant, RigRunResult, run_rig, timing_stats
+from tcawrist.hardware.runlog import RIG_COLUMNS, RunLog
+from tcawrist.model import WristModel
+from tcawrist.params import load
+from tcawrist.sim import SimulatedPlant, read_log
+
+SPEED = 4.0
+#: Pose-age limit of the comparison runs (device s): generous, so that a loaded test
+#: machine descheduling the emulator for a few tens of ms does not end a run.
+STALE_S = 0.5
+DT = 0.1
+CAP_W = 0.8 * 7.2
+MARGIN_DEG = 0.1
+
+
+class _Capped:
+    """SimulatedPlant with the firmware's 80 % duty cap."""
+
+    def __init__(self, plant: SimulatedPlant) -> None:
+        self.p, self.dt, self.model = plant, plant.dt, plant.model
+
+    def reset(self, x0=None):  # noqa: ANN001, ANN201
+        return self.p.reset(x0)
+
+    def step(self, u):  # noqa: ANN001, ANN201
+        return self.p.step(np.minimum(u, CAP_W))
+
+    @property
+    def state(self) -> np.ndarray:
+        return self.p.state
+
+
+def _pid():  # noqa: ANN202
+    from tcawrist.control.pid import PidController
+
+    return PidController(WristModel(load("paper")), dt=DT)
+
+
+@pytest.fixture(scope="module")
+def sim_metrics() -> dict[float, dict[str, float]]:
+    """Pure simulation of the same loop: metrics for 30 s and 10 s runs."""
+    from tcawrist.control.loop import run_closed_loop
+
+    out = {}
+    for dur in (30.0, 10.0):
+        plant = _Capped(SimulatedPlant(WristModel(load("twin")), dt=DT, method="rk4"))
+        res = run_closed_loop(_pid(), plant, make_reference("circle"), dur)
+        out[dur] = res.metrics.to_dict(degrees=True)
+    return out
+
+
+def trace(path: Path) -> list[dict]:
+    return [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
+
+
+def last_applied(tr: Path) -> list[int]:
+    """Duties the device held last (after the last host frame or watchdog event)."""
+    ev = [e for e in trace(tr) if "duties" in e and e.get("event") != "exit"]
+    return ev[-1]["duties"]
+
+
+def rig_run(tmp_path: Path, duration: float, *emu_args: str, reconnect_s: float = 3.0,
+            port: str | None = None, on_period=None,  # noqa: ANN001
+            stale_s: float = STALE_S) -> tuple[RigRunResult, Path, Path]:
+    tr = tmp_path / "trace.jsonl"
+    log_path = tmp_path / "run.csv"
+    with EmulatorProcess("--speed", str(SPEED), "--trace", tr, *emu_args) as emu:
+        with RigLink(port or emu.path) as link:
+            plant = RigPlant(link, Calibration(), DT, time_scale=SPEED, reconnect_s=reconnect_s,
+                             stale_s=stale_s)
+            with RunLog(log_path, meta={"test": True}) as log:
+                res = run_rig(_pid(), plant, make_reference("circle"), duration, log=log,
+                              on_period=on_period)
+    return res, log_path, tr
+
+
+def final_zero_time(tr: Path) -> float:
+    """Emulated time of the run's final zero SET_POWERS (before STOP)."""
+    rx = [e for e in trace(tr) if "rx" in e]
+    assert rx[-1]["rx"] == "STOP" and rx[-2]["rx"] == "SET_POWERS"
+    assert rx[-2]["duties"] == [0] * 12
+    return rx[-2]["t"]
+
+
+def check_log(log_path: Path, res: RigRunResult) -> np.ndarray:
+    """The log is readable, has one row per period plus the final zero-power row."""
+    header = log_path.read_text().splitlines()[0].split(",")
+    assert tuple(header) == RIG_COLUMNS
+    lg = read_log(log_path)
+    n = len(res.result.t)
+    assert len(lg.t) == n + 1
+    np.testing.assert_allclose(lg.t[:n], res.result.t, atol=1e-9)
+    np.testing.assert_allclose(lg.u[-1], 0.0)  # last commanded power: zero
+    np.testing.assert_allclose(lg.u[:n], res.result.u, atol=1e-8)
+    meta = json.loads(log_path.with_name("run.meta.json").read_text())
+    assert meta["stop_reason"] == res.stop_reason and meta["rows"] == n
+    return lg.t
+
+
+def test_closed_loop_over_the_link_matches_the_simulation(tmp_path: Path,
+                                                          sim_metrics: dict) -> None:
+    res, log_path, tr = rig_run(tmp_path, 30.0)
+    assert res.completed, res.stop_reason
+    # the emulator kept emulated time (else the comparison would be meaningless)
+    assert res.timing.device_clock_ratio == pytest.approx(1.0, abs=0.03), \
+        "the emulator could not keep emulated time (machine overloaded)"
+    t = check_log(log_path, res)
+    assert 29.8 < t[-2] <= 30.0
+    m = res.result.metrics.to_dict(degrees=True)
+    ref = sim_metrics[30.0]
+    for key in ("theta_rmse_deg", "topview_rmse_deg"):
+        assert abs(m[key] - ref[key]) < MARGIN_DEG, (key, m[key], ref[key])
+    assert m["topview_rmse_deg"] < 1.0
+    # on an idle machine 0 misses and p99 jitter < 1 ms; allow a loaded test machine some
+    assert res.timing.deadline_misses <= 6
+    assert res.timing.n >= 294 and res.timing.p50_s < 0.1 * DT / SPEED
+    assert res.link["frames_lost"] == 0 and res.link["naks"] == 0
+    assert last_applied(tr) == [0] * 12
+    assert [e for e in trace(tr) if "rx" in e][-1]["rx"] == "STOP"
+
+
+def test_drop_10_percent_of_frames(tmp_path: Path, sim_metrics: dict) -> None:
+    res, log_path, tr = rig_run(tmp_path, 10.0, "--drop", "0.1", "--seed", "1")
+    assert res.completed, res.stop_reason
+    check_log(log_path, res)
+    lk = res.link
+    frac = lk["frames_lost"] / (lk["frames_lost"] + lk["telemetry"])
+    assert 0.065 < frac < 0.135
+    m, ref = res.result.metrics.to_dict(degrees=True), sim_metrics[10.0]
+    # a lost SET_POWERS holds the previous powers for one more period: small effect
+    assert abs(m["topview_rmse_deg"] - ref["topview_rmse_deg"]) < 1.5 * MARGIN_DEG
+    assert last_applied(tr) == [0] * 12
+
+
+def test_corrupted_bytes_are_rejected_and_the_loop_recovers(tmp_path: Path,
+                                                            sim_metrics: dict) -> None:
+    res, log_path, tr = rig_run(tmp_path, 10.0, "--corrupt", "0.002", "--seed", "2")
+    assert res.completed, res.stop_reason
+    check_log(log_path, res)
+    lk = res.link
+    assert lk["frames_rejected"] > 20  # telemetry with bit errors, dropped by the host
+    assert lk["naks"] >= 1  # the device rejected host frames (and zeroed its outputs)
+    rejected_by_device = sum(1 for e in trace(tr) if e.get("rx") == "REJECTED")
+    assert rejected_by_device >= lk["naks"] - 2
+    m, ref = res.result.metrics.to_dict(degrees=True), sim_metrics[10.0]
+    # each rejected command costs one period at zero power; the next one restores it
+    assert abs(m["topview_rmse_deg"] - ref["topview_rmse_deg"]) < 3 * MARGIN_DEG
+    assert last_applied(tr) == [0] * 12
+
+
+def test_delayed_replies(tmp_path: Path, sim_metrics: dict) -> None:
+    res, log_path, tr = rig_run(tmp_path, 10.0, "--delay-ms", "40")
+    assert res.completed, res.stop_reason
+    check_log(log_path, res)
+    m, ref = res.result.metrics.to_dict(degrees=True), sim_metrics[10.0]
+    # 40 ms of extra sensing latency against a 60 s circle: within the margin
+    assert abs(m["topview_rmse_deg"] - ref["topview_rmse_deg"]) < 1.5 * MARGIN_DEG
+    assert last_applied(tr) == [0] * 12
+
+
+def test_stale_imu_ends_the_run_with_zero_power(tmp_path: Path) -> None:
+    res, log_path, tr = rig_run(tmp_path, 10.0, "--imu-stall-after", "4", stale_s=0.1)
+    assert not res.completed
+    assert "IMU stale" in res.stop_reason
+    check_log(log_path, res)
+    # in device time: the host's zero command came 100 ms (the limit) plus at most
+    # about two periods after the stall
+    t_zero = final_zero_time(tr)
+    assert 4.1 <= t_zero <= 4.1 + 2.5 * DT, t_zero
+    assert last_applied(tr) == [0] * 12
+    assert [e for e in trace(tr) if "rx" in e][-1]["rx"] == "STOP"
+
+
+def test_emulator_killed_mid_run(tmp_path: Path) -> None:
+    res, log_path, tr = rig_run(tmp_path, 10.0, "--die-after", "4", reconnect_s=0.5)
+    assert not res.completed
+    assert "LinkLostError" in res.stop_reason and "did not come back" in res.stop_reason
+    t = check_log(log_path, res)
+    # complete up to the fault: every period is logged, and every command the device
+    # received before it vanished is in the log (the last row's may have been lost)
+    received = [e for e in trace(tr) if e.get("rx") == "SET_POWERS"][1:]  # [0]: reset()
+    assert len(t) - 1 in (len(received), len(received) + 1)
+    last_req = [round(p / 7.2 * 65535) for p in read_log(log_path).u[len(received) - 1]]
+    assert received[-1]["req"][:3] == last_req
+    assert np.allclose(np.diff(t[:-1]), DT) or res.timing.deadline_misses > 0
+    # the device vanished while powered; the firmware watchdog would zero it in 500 ms
+    assert [e.get("event") for e in trace(tr)][-2:] == ["die", "exit"]
+
+
+def test_unplug_and_replug_reconnects_and_continues(tmp_path: Path) -> None:
+    sym = str(tmp_path / "ttyRIG")
+    res, log_path, tr = rig_run(tmp_path, 10.0, "--link", sym, "--replug-after", "4",
+                                "--replug-downtime", "0.5", reconnect_s=3.0, port=sym)
+    assert res.completed, res.stop_reason
+    assert res.link["reconnects"] == 1
+    assert any("reconnected" in e for e in res.events)
+    t = check_log(log_path, res)
+    # the periods while unplugged are missing from the log and counted as misses
+    assert res.timing.deadline_misses >= 4
+    gaps = np.diff(t[:-1])
+    # one gap of at least the downtime; everywhere else one period
+    assert gaps.max() >= 0.5 and np.sum(gaps > 1.5 * DT) == 1
+    assert np.sum(np.round(gaps / DT) - 1) == res.timing.deadline_misses
+    assert last_applied(tr) == [0] * 12
+    boots = [e for e in trace(tr) if e.get("event") == "boot"]
+    assert len(boots) >= 2
+
+
+def test_mcu_reboot_mid_run_is_rehandshaked(tmp_path: Path) -> None:
+    res, log_path, tr = rig_run(tmp_path, 10.0, "--reboot-after", "4", "--boot-delay", "0.2")
+    assert res.completed, res.stop_reason
+    assert res.link["reboots"] == 1
+    assert any("device rebooted" in e for e in res.events)
+    check_log(log_path, res)
+    ev = trace(tr)
+    k = max(i for i, e in enumerate(ev) if e.get("event") == "boot")
+    assert ev[k]["reset_cause"] == 8  # WDRF
+    after = [e.get("rx") for e in ev[k:] if "rx" in e]
+    # faults cleared and caps restored right after the boot announcement, then power again
+    assert after[:3].count("CLEAR_FAULTS") == 1 and "SET_CAPS" in after[:4]
+    assert any(e.get("rx") == "SET_POWERS" and any(e["duties"]) for e in ev[k:])
+    assert last_applied(tr) == [0] * 12
+
+
+def test_ctrl_c_commands_zero_then_stop(tmp_path: Path) -> None:
+    def interrupt(row: dict) -> None:
+        if row["t_s"] >= 3.0:
+            raise KeyboardInterrupt
+
+    res, log_path, tr = rig_run(tmp_path, 10.0, on_period=interrupt)
+    assert res.stop_reason == "interrupted"
+    t = check_log(log_path, res)
+    assert t[-2] == pytest.approx(3.0, abs=1e-9)
+    rx = [e for e in trace(tr) if "rx" in e]
+    assert rx[-2]["rx"] == "SET_POWERS" and rx[-2]["duties"] == [0] * 12
+    assert rx[-1]["rx"] == "STOP"
+
+
+def test_timing_stats_quantiles() -> None:
+    periods = np.full(100, 0.1)
+    periods[::10] += 0.002
+    s = timing_stats(periods, np.zeros(100), 0.1, deadline_misses=2)
+    assert s.p50_s == pytest.approx(0.0, abs=1e-12)
+    assert s.p99_s == pytest.approx(0.002, abs=1e-9) and s.max_s == pytest.approx(0.002)
+    assert s.to_dict()["deadline_misses"] == 2
+
+
+def test_runlog_is_crash_safe(tmp_path: Path) -> None:
+    p = tmp_path / "x.csv"
+    log = RunLog(p)
+    for k in range(5):
+        log.write({"t_s": 0.1 * k, "theta_deg": 1.0, "phi_deg": 2.0, "P1_W": 0.5,
+                   "P2_W": 0.0, "P3_W": 0.0})
+    # simulate a crash in the middle of a line: no close, a partial line appended
+    log._fh.write("0.5,1.0,2")
+    log._fh.flush()
+    r = read_log(p)
+    assert len(r.t) == 5 and math.isnan(r.x[0, 2])
+    with pytest.raises(ValueError, match="unknown column"):
+        log.write({"bogus": 1})
+
+
+def test_cli_run_and_calibrate_against_the_emulator(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from tcawrist.cli.rig import make_app
+
+    app = make_app()
+    runner = CliRunner()
+    with EmulatorProcess("--speed", "5", "--mount-yaw-deg", "40", "--heading-deg", "75",
+                         "--settle", "3") as emu:
+        cal = tmp_path / "calib.toml"
+        r = runner.invoke(app, ["calibrate", "--port", emu.path, "--out", str(cal),
+                                "--seconds", "1", "--probe-power", "5", "--probe-time", "6",
+                                "--speed", "5"])
+        assert r.exit_code == 0, r.output
+        c = Calibration.load(cal)
+        assert c.samples >= 5
+        assert c.mount_yaw_deg == pytest.approx(40.0, abs=5.0)
+        out = tmp_path / "run"
+        r = runner.invoke(app, ["run", "--port", emu.path, "--duration", "5", "--speed", "5",
+                                "--stale-ms", "500", "--calibration", str(cal), "--out",
+                                str(out)])
+        assert r.exit_code == 0, r.output
+    summary = json.loads((out / "rig_circle_pid_metrics.json").read_text())
+    assert summary["stop_reason"] == "completed"
+    assert summary["timing"]["periods"] == 50
+    assert summary["metrics"]["n_samples"] == 50
+    assert (out / "rig_circle_pid_top_view.png").stat().st_size > 1000
+    assert len(read_log(out / "rig_circle_pid.csv").t) == 51
+
+
+def test_cli_errors_are_messages_not_tracebacks(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from tcawrist.cli.rig import make_app
+
+    runner = CliRunner()
+    r = runner.invoke(make_app(), ["run", "--port", "/dev/ttyNOPE3", "--duration", "1",
+                                   "--out", str(tmp_path)])
+    assert r.exit_code == 1
+    assert "no such device" in r.output and "Traceback" not in r.output
+    r = runner.invoke(make_app(), ["run", "--port", "x", "--controller", "lqr"])
+    assert r.exit_code == 2 and "expected pid or nmpc" in r.output
+    bad = tmp_path / "c.toml"
+    bad.write_text("nope = 1\n")
+    r = runner.invoke(make_app(), ["run", "--port", "x", "--calibration", str(bad)])
+    assert r.exit_code == 2 and "missing key 'rest_quaternion'" in r.output
+
+
+@pytest.mark.slow
+def test_closed_loop_in_real_time_30s(tmp_path: Path, sim_metrics: dict) -> None:
+    """The same comparison at speed 1 (30 s of wall time)."""
+    global SPEED
+    old, SPEED = SPEED, 1.0
+    try:
+        res, log_path, tr = rig_run(tmp_path, 30.0)
+    finally:
+        SPEED = old
+    assert res.completed
+    m, ref = res.result.metrics.to_dict(degrees=True), sim_metrics[30.0]
+    for key in ("theta_rmse_deg", "topview_rmse_deg"):
+        assert abs(m[key] - ref[key]) < MARGIN_DEG
+    assert res.timing.p99_s < 0.005
+
+
+def test_nmpc_over_the_link_matches_the_simulation(tmp_path: Path) -> None:
+    nmpc = pytest.importorskip("tcawrist.control.nmpc")
+    from tcawrist.control.loop import run_closed_loop
+
+    def make():  # noqa: ANN202
+        return nmpc.NmpcController(WristModel(load("paper")), dt=DT)
+
+    ref = make_reference("circle")
+    plant = _Capped(SimulatedPlant(WristModel(load("twin")), dt=DT, method="rk4"))
+    sim = run_closed_loop(make(), plant, ref, 15.0).metrics.to_dict(degrees=True)
+    tr = tmp_path / "trace.jsonl"
+    with EmulatorProcess("--speed", str(SPEED), "--trace", tr) as emu, \
+            RigLink(emu.path) as link:
+        rp = RigPlant(link, Calibration(), DT, time_scale=SPEED, stale_s=STALE_S)
+        res = run_rig(make(), rp, ref, 15.0)
+    assert res.completed, res.stop_reason
+    assert res.timing.device_clock_ratio == pytest.approx(1.0, abs=0.02), \
+        "the emulator could not keep emulated time (machine overloaded)"
+    m = res.result.metrics.to_dict(degrees=True)
+    for key in ("theta_rmse_deg", "topview_rmse_deg"):
+        assert abs(m[key] - sim[key]) < MARGIN_DEG, (key, m[key], sim[key])
+    assert res.timing.deadline_misses == 0
+    assert last_applied(tr) == [0] * 12
+
+
+def test_imu_on_its_own_port(tmp_path: Path) -> None:
+    """``rig run --imu-port``: the N100 read by the host; the firmware's IMU_STALE ignored."""
+    from typer.testing import CliRunner
+
+    from tcawrist.cli.rig import make_app
+
+    with EmulatorProcess("--speed", str(SPEED), "--imu-pty") as emu:
+        out = tmp_path / "run"
+        r = CliRunner().invoke(make_app(), [
+            "run", "--port", emu.path, "--imu-port", emu.imu_path, "--duration", "6",
+            "--speed", str(SPEED), "--stale-ms", "500", "--out", str(out)])
+        assert r.exit_code == 0, r.output
+    summary = json.loads((out / "rig_circle_pid_metrics.json").read_text())
+    assert summary["stop_reason"] == "completed"
+    lg = read_log(out / "rig_circle_pid.csv")
+    assert len(lg.t) == 61
+    # the pose came from the N100 frames: the wrist moved toward the 3 deg circle
+    assert 1.0 < math.degrees(lg.theta[-1]) < 5.0
+    raw = np.genfromtxt(out / "rig_circle_pid.csv", delimiter=",", names=True)
+    assert np.all(raw["faults"][:-1].astype(int) & 0x04)  # firmware: no IMU of its own
+    assert np.nanmax(raw["imu_age_s"]) < 0.5
