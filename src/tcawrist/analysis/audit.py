@@ -141,6 +141,22 @@ def static_power(params: WristParams, theta: float, phi: float = math.pi / 2) ->
     return float(res.fun) if res.status == 0 else math.inf
 
 
+def _power_rows(lam: np.ndarray, C: np.ndarray, h: float, K: int, nv: int) -> np.ndarray:
+    """Rows giving the periodic ZOH power ``P_ik`` from temperature rises ``dT[i*K + k]``.
+
+    Exact for power held over steps of ``h``:
+    ``P_ik = lam_i (dT_{i,k+1} - a_i dT_{i,k}) / (1 - a_i)``, ``a_i = exp(-h lam_i / C_i)``.
+    """
+    a = np.exp(-h * lam / C)
+    Pm = np.zeros((3 * K, nv))
+    for i in range(3):
+        g = lam[i] / (1 - a[i])
+        for k in range(K):
+            Pm[i * K + k, i * K + (k + 1) % K] += g
+            Pm[i * K + k, i * K + k] -= g * a[i]
+    return Pm
+
+
 def circle_is_feasible(model: WristModel, theta: float, freq_Hz: float, K: int = 120,
                        return_solution: bool = False,
                        ) -> bool | tuple[bool, np.ndarray | None, np.ndarray | None]:
@@ -165,23 +181,13 @@ def circle_is_feasible(model: WristModel, theta: float, freq_Hz: float, K: int =
     dtilt = s * w * np.column_stack([-sn, cs])
     ddtilt = -s * w * w * np.column_stack([cs, sn])
     Q = required_heat_force(model, tilt, dtilt, ddtilt)
-    a = np.exp(-h * lam / C)  # per-TCA decay over one step
     nv = 3 * K  # variables dT[i, k] at index i*K + k
     A_eq = np.zeros((2 * K, nv))
     for k in range(K):
         for i in range(3):
             A_eq[2 * k:2 * k + 2, i * K + k] = B[:, i]
     b_eq = Q.reshape(-1)
-    # P_ik = lam_i (dT_{i,k+1} - a_i dT_{i,k}) / (1 - a_i)  in [0, Pmax]
-    rows = []
-    for i in range(3):
-        g = lam[i] / (1 - a[i])
-        for k in range(K):
-            r = np.zeros(nv)
-            r[i * K + (k + 1) % K] += g
-            r[i * K + k] -= g * a[i]
-            rows.append(r)
-    Pm = np.array(rows)
+    Pm = _power_rows(lam, C, h, K, nv)
     A_ub = np.vstack([Pm, -Pm])
     b_ub = np.concatenate([np.full(3 * K, Pmax), np.zeros(3 * K)])
     bounds = [(0.0, dmax[i]) for i in range(3) for _ in range(K)]
@@ -327,22 +333,13 @@ def circle_min_error(model: WristModel, theta: float, freq_Hz: float, K: int = 1
             row[-1] = -1.0
             A_ub.append(row)
             b_ub.append(n @ b)
-    a = np.exp(-h * lam / C)
-    for i in range(3):
-        g = lam[i] / (1 - a[i])
-        for k in range(K):
-            row = np.zeros(nv)
-            row[i * K + (k + 1) % K] += g
-            row[i * K + k] -= g * a[i]
-            A_ub.append(row)
-            b_ub.append(Pmax)
-            A_ub.append(-row)
-            b_ub.append(0.0)
+    Pm = _power_rows(lam, C, h, K, nv)
+    A_ub = np.vstack([np.asarray(A_ub), Pm, -Pm])
+    b_ub = np.concatenate([np.asarray(b_ub), np.full(3 * K, Pmax), np.zeros(3 * K)])
     c = np.zeros(nv)
     c[-1] = 1.0
     bounds = [(0.0, dmax[i]) for i in range(3) for _ in range(K)] + [(0.0, None)]
-    res = linprog(c, A_ub=np.asarray(A_ub), b_ub=np.asarray(b_ub), bounds=bounds,
-                  method="highs")
+    res = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method="highs")
     return float(res.x[-1]) if res.status == 0 else math.inf
 
 

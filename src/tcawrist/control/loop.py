@@ -13,7 +13,6 @@ measurement at ``t_k``, the reference at ``t_k`` and the powers applied from ``t
 
 from __future__ import annotations
 
-import csv
 import math
 import time
 from contextlib import nullcontext
@@ -27,7 +26,7 @@ from tcawrist.control.base import Controller, Reference, Status, StepRecord
 from tcawrist.control.metrics import TrackingMetrics, tracking_metrics
 from tcawrist.control.references import Trajectory, top_view
 from tcawrist.control.safety import ThermalGuard
-from tcawrist.sim.result import SimResult
+from tcawrist.sim.result import SimResult, write_columns
 
 __all__ = ["LoopEvent", "ClosedLoopResult", "run_closed_loop", "settled_rest_state",
            "STATUS_CODES"]
@@ -150,38 +149,15 @@ class ClosedLoopResult:
     # ------------------------------------------------------------------ export
     def to_csv(self, path: str | Path) -> Path:
         """Write the log as CSV (readable by :func:`tcawrist.sim.read_log`)."""
-        path = Path(path)
-        cols = self.columns()
-        tmp = path.with_name(path.name + ".part")
-        with tmp.open("w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(cols)
-            for row in zip(*cols.values(), strict=True):
-                w.writerow([f"{v:.10g}" for v in row])
-        tmp.replace(path)
-        return path
+        return write_columns(self.columns(), path, fmt="csv")
 
     def to_parquet(self, path: str | Path) -> Path:
         """Write the log as Parquet, with ``meta`` as key-value metadata."""
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-
-        path = Path(path)
-        table = pa.table(self.columns())
-        table = table.replace_schema_metadata({k: str(v) for k, v in self.meta.items()})
-        tmp = path.with_name(path.name + ".part")
-        pq.write_table(table, tmp)
-        tmp.replace(path)
-        return path
+        return write_columns(self.columns(), path, self.meta, fmt="parquet")
 
     def save(self, path: str | Path) -> Path:
         """Write CSV or Parquet by the file's suffix."""
-        path = Path(path)
-        if path.suffix == ".csv":
-            return self.to_csv(path)
-        if path.suffix == ".parquet":
-            return self.to_parquet(path)
-        raise ValueError(f"{path}: log files end in .csv or .parquet")
+        return write_columns(self.columns(), path, self.meta)
 
     def summary(self) -> dict[str, Any]:
         """Metrics (degrees), limits reached and events, JSON-ready."""

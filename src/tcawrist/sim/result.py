@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SimResult", "LogError", "COLUMNS", "read_log"]
+__all__ = ["SimResult", "LogError", "COLUMNS", "read_log", "write_columns"]
 
 #: Log columns and their factor from SI (rad, W, °C) to the file unit.
 COLUMNS: tuple[tuple[str, float], ...] = (
@@ -86,38 +86,44 @@ class SimResult:
 
     def to_csv(self, path: str | Path) -> Path:
         """Write the log as CSV (atomically: a temporary file renamed into place)."""
-        path = Path(path)
-        cols = self.columns()
-        tmp = path.with_name(path.name + ".part")
+        return write_columns(self.columns(), path, fmt="csv")
+
+    def to_parquet(self, path: str | Path) -> Path:
+        """Write the log as Parquet, with ``meta`` as key-value metadata."""
+        return write_columns(self.columns(), path, self.meta, fmt="parquet")
+
+    def save(self, path: str | Path) -> Path:
+        """Write CSV or Parquet by the file's suffix."""
+        return write_columns(self.columns(), path, self.meta)
+
+
+def write_columns(cols: Mapping[str, np.ndarray], path: str | Path,
+                  meta: Mapping[str, Any] | None = None, fmt: str | None = None) -> Path:
+    """Write named columns as CSV or Parquet (by ``fmt`` or the suffix), atomically.
+
+    The file is written under a temporary name and renamed into place, so a reader never
+    sees half a file. Parquet files carry ``meta`` as key-value metadata.
+    """
+    path = Path(path)
+    fmt = fmt or path.suffix.lstrip(".")
+    tmp = path.with_name(path.name + ".part")
+    if fmt == "csv":
         with tmp.open("w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(cols)
             for row in zip(*cols.values(), strict=True):
                 w.writerow([f"{v:.10g}" for v in row])
-        tmp.replace(path)
-        return path
-
-    def to_parquet(self, path: str | Path) -> Path:
-        """Write the log as Parquet, with ``meta`` as key-value metadata."""
+    elif fmt == "parquet":
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        path = Path(path)
-        table = pa.table(self.columns())
-        table = table.replace_schema_metadata({k: str(v) for k, v in self.meta.items()})
-        tmp = path.with_name(path.name + ".part")
+        table = pa.table(dict(cols))
+        table = table.replace_schema_metadata({k: str(v) for k, v in (meta or {}).items()})
         pq.write_table(table, tmp)
-        tmp.replace(path)
-        return path
-
-    def save(self, path: str | Path) -> Path:
-        """Write CSV or Parquet by the file's suffix."""
-        path = Path(path)
-        if path.suffix == ".parquet":
-            return self.to_parquet(path)
-        if path.suffix == ".csv":
-            return self.to_csv(path)
+    else:
         raise ValueError(f"{path}: log files end in .csv or .parquet")
+    tmp.replace(path)
+    return path
 
 
 def _from_columns(cols: Mapping[str, np.ndarray], source: str) -> SimResult:
