@@ -114,7 +114,7 @@ class EmulatorConfig:
     settle_s
         Let the twin settle at zero power for this long before serving (0: start exactly
         at the straight rest state, as :class:`~tcawrist.sim.SimulatedPlant` does; the
-        twin's zero-power equilibrium is about 3.9° off straight).
+        twin's zero-power equilibrium is about 0.7° off straight).
     imu_pty
         Serve the N100 on a second pty (FDILink AHRS frames at 100 Hz, 115200 baud
         nominal), as when the IMU is wired to the PC; the firmware then has no IMU
