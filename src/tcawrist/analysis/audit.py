@@ -80,13 +80,11 @@ def required_heat_force(model: WristModel, tilt: np.ndarray, dtilt: np.ndarray |
     dtilt = np.zeros((n, 2)) if dtilt is None else np.atleast_2d(dtilt)
     ddtilt = np.zeros((n, 2)) if ddtilt is None else np.atleast_2d(ddtilt)
     Ta = model.params.environment.ambient_C
-    aux = model._fn[f"wrist_aux_{model.variant.tag}"]
     out = np.empty((n, 2))
     for k in range(n):
         xi = np.array([*tilt[k], *dtilt[k], Ta, Ta, Ta])
         qdd0 = model.dynamics_internal(xi, np.zeros(3))[2:4]
-        M = np.asarray(aux(xi, model.p)[0])
-        out[k] = M @ (ddtilt[k] - qdd0)
+        out[k] = model.mass_matrix_tilt(*tilt[k]) @ (ddtilt[k] - qdd0)
     return out
 
 

@@ -16,7 +16,6 @@ __all__ = ["register", "show", "THETA_MAX_DEG"]
 
 #: Largest bending angle the command draws (degrees).
 THETA_MAX_DEG = 90.0
-_IMAGE_SUFFIXES = (".png", ".pdf", ".svg")
 _LOG_SUFFIXES = (".csv", ".parquet")
 
 
@@ -58,9 +57,11 @@ def show(
                   "(the bending angle, in degrees)")
         if not math.isfinite(phi_deg):
             _fail(f"--phi: {phi_deg:g} is not a finite angle in degrees")
+        from tcawrist.viz.plots import IMAGE_SUFFIXES
+
         target = Path("wrist.png") if out is None else out
-        if target.suffix.lower() not in _IMAGE_SUFFIXES:
-            _fail(f"--out: {target} must end in {', '.join(_IMAGE_SUFFIXES)}")
+        if target.suffix.lower() not in IMAGE_SUFFIXES:
+            _fail(f"--out: {target} must end in {', '.join(IMAGE_SUFFIXES)}")
         if not target.parent.is_dir():
             _fail(f"--out: folder {target.parent} does not exist")
     else:

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from tcawrist.experiments import paper_data as pdata
+from tcawrist.experiments.tracking import LOADS_G
 
 __all__ = ["write_report", "improvements"]
 
@@ -66,11 +67,17 @@ def _fig_validation(res: dict, path: Path) -> None:
         ax[0].plot(t, np.degrees(r["theta_meas"]), "k", label="twin (measured)")
         ax[0].plot(t, np.degrees(r["theta_pred"]), "r--", label="model")
         ax[0].set_ylabel(f"{name}\nθ (°)")
-        ax[1].plot(t, np.degrees(np.unwrap(r["phi_meas"])), "k")
-        ax[1].plot(t, np.degrees(np.unwrap(r["phi_pred"])), "r--")
-        ax[1].set_ylabel("φ (°, unwrapped)")
-        u = np.asarray(r["u"])
-        ax[2].plot(np.arange(len(u)) * (t[1] - t[0]) * 10 if len(t) > 1 else [], u)
+        # phi is undefined when straight: plot where both bend > 0.5°, on one branch
+        keep = ((np.asarray(r["theta_meas"]) > math.radians(0.5))
+                & (np.asarray(r["theta_pred"]) > math.radians(0.5)))
+        if keep.any():
+            pm = np.degrees(np.unwrap(np.asarray(r["phi_meas"])[keep]))
+            pp = np.degrees(np.unwrap(np.asarray(r["phi_pred"])[keep]))
+            pp += 360.0 * np.round((pm[0] - pp[0]) / 360.0)
+            ax[1].plot(t[keep], pm, "k")
+            ax[1].plot(t[keep], pp, "r--")
+        ax[1].set_ylabel("φ (°, unwrapped, θ > 0.5°)")
+        ax[2].plot(r["t_u"], r["u"])
         ax[2].set_ylabel("P (W)")
         for a in ax:
             a.grid(alpha=0.3)
@@ -143,7 +150,7 @@ def _fig_bars(res: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    groups = [(load, air) for air in (False, True) for load in _LOADS
+    groups = [(load, air) for air in (False, True) for load in LOADS_G
               if f"pid-circle-{load:g}g-{'air' if air else 'still'}" in res]
     fig, axes = plt.subplots(2, 2, figsize=(14, 8))
     for ax, key, label in zip(axes.ravel(), _KEYS, ("RMSE θ (°)", "RMSE φ (°)", "ME θ (°)",
@@ -169,8 +176,6 @@ def _fig_bars(res: dict, path: Path) -> None:
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
-
-_LOADS = (0.0, 50.0, 150.0)
 
 
 def write_report(res: dict[str, dict], out: Path, wall_s: float, quick: bool, jobs: int,

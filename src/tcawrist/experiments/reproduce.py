@@ -35,7 +35,7 @@ class Task:
 
 def plan(quick: bool = False) -> list[Task]:
     """All tasks of a reproduction run."""
-    from tcawrist.experiments.tracking import matrix_cases
+    from tcawrist.experiments.tracking import Case, matrix_cases
 
     tasks = [Task("audit", f"audit-{p}", {"preset": p}) for p in ("paper", MAIN_PRESET, "mini")]
     tasks.append(Task("validation", "validation", {"preset": MAIN_PRESET, "quick": quick}))
@@ -55,8 +55,6 @@ def plan(quick: bool = False) -> list[Task]:
                                                   "cycles": cycles}))
     for ctrl in ("nmpc", "pid"):
         for traj, period in (("circle", 60.0), ("square", 60.0), ("star", 120.0)):
-            from tcawrist.experiments.tracking import Case
-
             tasks.append(Task("track", f"mini-{ctrl}-{traj}",
                               {"preset": "mini", "case": Case(ctrl, traj, period_s=period),
                                "cycles": cycles}))
@@ -100,7 +98,8 @@ def run_task(task: Task, out: Path | None = None) -> dict[str, Any]:
         data["rows"] = [r.__dict__ for r in rows]
         data["runs"] = {k: {"t": _decimate(m.t), "theta_meas": _decimate(m.theta),
                             "theta_pred": _decimate(p.theta), "phi_meas": _decimate(m.phi),
-                            "phi_pred": _decimate(p.phi), "u": np.asarray(m.u)[::10].tolist()}
+                            "phi_pred": _decimate(p.phi), "t_u": _decimate(m.t, 240),
+                            "u": np.asarray(m.u)[::max(1, len(m.u) // 240)].tolist()}
                         for k, (m, p) in runs.items()}
         if out is not None:
             for k, (m, _) in runs.items():
@@ -133,10 +132,6 @@ def run_task(task: Task, out: Path | None = None) -> dict[str, Any]:
     return data
 
 
-def _run(task: Task, out: Path | None) -> dict[str, Any]:
-    return run_task(task, out)
-
-
 def reproduce(out: Path, quick: bool = False, jobs: int = 1,
               on_done: Callable[[Task, dict], None] | None = None) -> dict[str, dict]:
     """Run every task (in ``jobs`` processes) and return ``{task key: data}``."""
@@ -154,7 +149,7 @@ def reproduce(out: Path, quick: bool = False, jobs: int = 1,
 
     WristModel(tp.load("paper"))
     with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futs = {pool.submit(_run, t, out): t for t in tasks}
+        futs = {pool.submit(run_task, t, out): t for t in tasks}
         for fut in as_completed(futs):
             t = futs[fut]
             results[t.key] = fut.result()

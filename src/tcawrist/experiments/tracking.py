@@ -28,7 +28,7 @@ from tcawrist.experiments.common import make_controller, make_plant, twin_of
 from tcawrist.params import WristParams
 
 __all__ = ["Case", "LeadIn", "TRACK_SIZES", "track_reference", "run_case", "matrix_cases",
-           "bandwidth_search", "workspace_runs"]
+           "bandwidth_search", "workspace_runs", "LOADS_G"]
 
 #: Top-view sizes (deg) of the tracking references per preset family: the paper gives none.
 #: `paper`: what its parameters can follow at these periods (docs/control.md); `calibrated`:
@@ -170,20 +170,3 @@ def workspace_runs(p: WristParams, controller: str = "nmpc") -> dict[str, Closed
         res.meta["metrics_from_s"] = hold
         out[name] = res
     return out
-
-
-def steady_state_at(model, theta: float, phi: float) -> np.ndarray:  # noqa: ANN001
-    """Rest state at a pose with the least-heat temperatures that hold it (static LP)."""
-    from scipy.optimize import linprog
-
-    from tcawrist.analysis.audit import heat_force_matrix, required_heat_force
-
-    tilt = math.sin(theta / 2) * np.array([math.cos(phi), math.sin(phi)])
-    q = required_heat_force(model, tilt[None, :])[0]
-    lam = np.asarray(model.params.effective_tca()["lam"])
-    res = linprog(lam, A_eq=heat_force_matrix(model.params), b_eq=q,
-                  bounds=[(0, None)] * 3, method="highs")
-    x = model.rest_state(theta, phi)
-    if res.status == 0:
-        x[4:] += res.x
-    return x

@@ -23,7 +23,15 @@ if TYPE_CHECKING:
 
 __all__ = ["result_figure", "plot_result", "top_view", "break_wraps"]
 
-_IMAGE_SUFFIXES = (".png", ".pdf", ".svg")
+IMAGE_SUFFIXES = (".png", ".pdf", ".svg")
+
+
+def image_path(path: str | Path) -> Path:
+    """``path`` as a Path, or a ValueError naming it when it is not .png/.pdf/.svg."""
+    path = Path(path)
+    if path.suffix.lower() not in IMAGE_SUFFIXES:
+        raise ValueError(f"{path}: the image must end in {', '.join(IMAGE_SUFFIXES)}")
+    return path
 
 
 def break_wraps(angle_deg: np.ndarray, period: float = 360.0) -> np.ndarray:
@@ -134,9 +142,7 @@ def plot_result(result: SimResult, path: str | Path, title: str | None = None, *
     Path
         The written file.
     """
-    path = Path(path)
-    if path.suffix.lower() not in _IMAGE_SUFFIXES:
-        raise ValueError(f"{path}: the figure must end in {', '.join(_IMAGE_SUFFIXES)}")
+    path = image_path(path)
     fig = result_figure(result, title=title, max_temperature_C=max_temperature_C)
     fig.savefig(path, dpi=dpi)
     return path

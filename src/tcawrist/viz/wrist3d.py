@@ -59,7 +59,6 @@ __all__ = [
 TCA_COLORS: tuple[str, str, str] = ("tab:red", "tab:green", "tab:blue")
 _LINK_COLOR = "0.45"
 _M_TO_MM = 1e3
-_IMAGE_SUFFIXES = (".png", ".pdf", ".svg")
 
 
 def _rot_z(a: float) -> np.ndarray:
@@ -393,9 +392,9 @@ def render_pose(params: WristParams, theta: float, phi: float, path: str | Path,
     Path
         The written file.
     """
-    path = Path(path)
-    if path.suffix.lower() not in _IMAGE_SUFFIXES:
-        raise ValueError(f"{path}: the image must end in {', '.join(_IMAGE_SUFFIXES)}")
+    from tcawrist.viz.plots import image_path
+
+    path = image_path(path)
     fig = pose_figure(params, theta, phi, elev=elev, azim=azim)
     fig.savefig(path, dpi=dpi)
     return path
