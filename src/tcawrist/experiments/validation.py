@@ -2,7 +2,8 @@
 
 The controller's model (nominal parameter set) predicts open loop what the twin (the same set
 plus unmodelled effects, see docs/model.md) "measures" under the same sinusoidal powers; the
-errors are reported as in Table "table:model validation".
+errors are reported as in Table "table:model validation". phi errors are taken where both
+the measured and the predicted bend exceed 0.5°.
 
 Percent of amplitude: the theta errors relative to the largest measured bend; the phi errors
 relative to the measured range of phi (unwrapped). Single-TCA runs (EXP#1-#2) have no phi
@@ -54,7 +55,8 @@ class ValidationRow:
 
 def _row(name: str, meas: SimResult, pred: SimResult, multi: bool) -> ValidationRow:
     dth = np.degrees(pred.theta - meas.theta)
-    mask = meas.theta > math.radians(0.5)  # phi undefined near a straight wrist
+    # phi is undefined near a straight wrist: compare it where both bend more than 0.5°
+    mask = (meas.theta > math.radians(0.5)) & (pred.theta > math.radians(0.5))
     dph = np.degrees(wrap_angle(pred.phi - meas.phi))[mask]
     th_amp = float(np.degrees(meas.theta.max()))
     ph_amp = float(np.degrees(np.ptp(np.unwrap(meas.phi[mask])))) if mask.any() else 0.0
