@@ -29,10 +29,11 @@ class EstimatorKind(StrEnum):
 
 
 class QpSolver(StrEnum):
-    """QP solver of each SQP iteration (both through CasADi's conic interface)."""
+    """QP solver of each SQP iteration (see :mod:`tcawrist.control.nmpc_qp`)."""
 
-    DAQP = "daqp"  #: dual active set, dense (default)
-    QPOASES = "qpoases"  #: online active set (dense mode)
+    DAQP = "daqp"  #: dual active set, dense, the ``daqp`` package, workspace kept (default)
+    QPOASES = "qpoases"  #: online active set (dense mode), through CasADi's conic interface
+    CASADI_DAQP = "casadi_daqp"  #: DAQP through CasADi's conic interface, rebuilt per call
 
 
 @dataclass(frozen=True)
