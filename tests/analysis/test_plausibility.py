@@ -118,6 +118,6 @@ def test_format_table(reports: dict[str, Plausibility]) -> None:
     assert row.endswith("618 / 715 K    104 / 120 K")
     md = format_table(rs, markdown=True).splitlines()
     assert md[0] == "| quantity | paper | calibrated |"
-    stroke = next(line for line in md if line.startswith("| ... of rest length"))
+    stroke = next(line for line in md if line.startswith("| ... of the rest length"))
     assert stroke.endswith("| 12.1 % | 72.0 % |")
     assert format_table([]) == ""
