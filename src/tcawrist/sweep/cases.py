@@ -43,8 +43,9 @@ __all__ = ["Case", "Study", "canonical", "digest", "case_inputs", "expand", "res
 #: Hex digits of a case id (64 bits: a collision among a million cases has odds 3e-8).
 ID_LENGTH = 16
 #: Inputs that are part of every case, in column order.
-_SCALARS = ("model", "plant", "twin", "controller", "trajectory", "load_kg", "ambient_C",
-            "wind_factor", "imu_noise_deg", "lead_in_s", "cycles", "seed", "dt_s")
+_SCALARS = ("model", "plant", "twin", "controller", "trajectory", "load_kg", "tcas_per_side",
+            "ambient_C", "wind_factor", "imu_noise_deg", "lead_in_s", "cycles", "duration_s",
+            "seed", "dt_s", "method", "start")
 
 
 @dataclass(frozen=True)
@@ -256,7 +257,7 @@ def _base_sets(model: str, plant: str, twin: bool, root: str) -> tuple[Any, Any]
     m = load_params(model, Path(root))
     p = load_params(plant, Path(root))
     if twin:
-        from tcawrist.experiments.common import twin_of
+        from tcawrist.experiments.scenario import twin_of
 
         p = twin_of(p)
     return m, p
@@ -343,18 +344,26 @@ def resolve(inputs: Mapping[str, Any], root: Path | None = None) -> Any:
         The scenario type is not available in this installation.
     """
     try:
-        from tcawrist.experiments.scenario import ControllerKind, Scenario
+        from tcawrist.experiments.scenario import ControllerKind, Scenario, Start
+        from tcawrist.sim.sensors import ImuModel
     except ImportError as exc:
         raise RuntimeError(f"tcawrist.experiments.scenario is not available ({exc})") from exc
     model, plant = perturbed_params(inputs, root)
     options = tuple(sorted((k[4:], float(v)) for k, v in inputs.items()
                            if k.startswith("opt.")))
-    return Scenario(model=model, plant=plant, controller=ControllerKind(inputs["controller"]),
+    count = inputs.get("tcas_per_side")
+    duration = inputs.get("duration_s")
+    return Scenario(model=model, plant=plant,
+                    controller=ControllerKind.parse(inputs["controller"]),
                     trajectory=str(inputs["trajectory"]), trajectory_options=options,
-                    load_kg=float(inputs["load_kg"]), wind_factor=float(inputs["wind_factor"]),
-                    imu_noise_deg=float(inputs["imu_noise_deg"]),
+                    load_kg=float(inputs["load_kg"]),
+                    tcas_per_side=None if count is None else int(count),
+                    wind_factor=float(inputs["wind_factor"]),
+                    imu=ImuModel(noise_deg=float(inputs["imu_noise_deg"])),
                     lead_in_s=float(inputs["lead_in_s"]), cycles=float(inputs["cycles"]),
-                    seed=int(inputs["seed"]), dt_s=float(inputs["dt_s"]))
+                    duration_s=None if duration is None else float(duration),
+                    seed=int(inputs["seed"]), dt_s=float(inputs["dt_s"]),
+                    method=str(inputs["method"]), start=Start(inputs["start"]))
 
 
 def run_scenario(scenario: Any) -> dict[str, Any]:

@@ -36,7 +36,7 @@ from tcawrist.sweep.cases import Case
 from tcawrist.sweep.store import ResultStore
 
 __all__ = ["THREAD_ENV", "Executor", "LocalPool", "RayCluster", "ExecutorError", "WorkerLostError",
-           "StudyMismatchError", "StudyRun", "run_batch", "run_study", "run_one",
+           "StudyMismatchError", "StudyRun", "run_batch", "run_study", "pending_cases", "run_one",
            "is_timing_column", "worker_environment", "BATCH_TARGET_S"]
 
 #: One BLAS/OpenMP thread per worker: N workers on N cores, not N x N threads.
@@ -66,8 +66,8 @@ class StudyMismatchError(ValueError):
 
 def is_timing_column(name: str) -> bool:
     """Whether a row column is a wall-clock measurement (differs from run to run)."""
-    n = name.lower()
-    return n.endswith(("_s", "_ms")) and any(w in n for w in ("time", "wall", "solve"))
+    words = set(name.lower().replace(".", "_").split("_"))
+    return bool(words & {"wall", "time", "solve"}) and bool(words & {"s", "ms"})
 
 
 def worker_environment(payload: Any = None) -> dict[str, Any]:
@@ -363,6 +363,28 @@ class StudyRun:
         return self.computed / self.elapsed_s if self.elapsed_s > 0 else math.nan
 
 
+def pending_cases(cases: Sequence[Case], store: ResultStore, retry_failed: bool = False
+                  ) -> list[Case]:
+    """The cases of ``cases`` that ``store`` does not hold yet (with ``retry_failed``: or
+    holds with an error), in study order.
+
+    Raises
+    ------
+    StudyMismatchError
+        The store holds case ids that are not in ``cases`` (another study's results).
+    """
+    stored = store.status()
+    ids = {c.id for c in cases}
+    foreign = [cid for cid in stored if cid not in ids]
+    if foreign:
+        raise StudyMismatchError(
+            f"{store.path}: holds {len(foreign)} case(s) that are not in this study (e.g. "
+            f"{foreign[0]}): it is the output of another spec or code version; use another "
+            f"--out or remove it")
+    return [c for c in cases if c.id not in stored
+            or (retry_failed and stored[c.id] is not None)]
+
+
 def _lost_row(case: Case, reason: str) -> dict[str, Any]:
     return {"case_id": case.id, **case.inputs,
             "error": f"WorkerLost: the worker died running this case alone ({reason})",
@@ -408,15 +430,7 @@ def run_study(cases: Sequence[Case], store: ResultStore, executor: Executor,
 
         runner = run_scenario
     t_start = time.perf_counter()
-    stored = store.status()
-    ids = {c.id for c in cases}
-    foreign = [cid for cid in stored if cid not in ids]
-    if foreign:
-        raise StudyMismatchError(
-            f"{store.path}: holds {len(foreign)} case(s) that are not in this study (e.g. "
-            f"{foreign[0]}): it is the output of another spec; use another --out or remove it")
-    todo = deque(c for c in cases if c.id not in stored
-                 or (retry_failed and stored[c.id] is not None))
+    todo = deque(pending_cases(cases, store, retry_failed))
     skipped = len(cases) - len(todo)
     isolate: deque[Case] = deque()
     inflight: dict[Any, tuple[list[Case], bool]] = {}

@@ -44,7 +44,7 @@ class SpecError(ValueError):
 
 #: Controllers of the scenario contract (replaced by the values of ``ControllerKind`` when
 #: :mod:`tcawrist.experiments.scenario` is importable).
-CONTROLLERS: tuple[str, ...] = ("pid-paper", "pid-tuned", "nmpc-paper", "nmpc-ekf", "nmpc")
+CONTROLLERS: tuple[str, ...] = ("pid-paper", "nmpc-paper", "nmpc-ekf")
 TRAJECTORIES: tuple[str, ...] = ("circle", "square", "star", "steps", "sweep", "bandwidth")
 
 #: Short names of the TCA parameters: (section, SI field, per-TCA scale in ``twin`` or None).
@@ -63,9 +63,13 @@ SCENARIO_DEFAULTS: dict[str, Any] = {
     "model": "calibrated",
     "plant": None,            # default: the model's parameter set
     "twin": True,             # the plant gets the `twin` preset's unmodelled effects
-    "controller": "pid-tuned",
+    "controller": "nmpc-ekf",
     "trajectory": "circle",
+    "method": "rk4",          # plant integrator: rk4 or adaptive
+    "start": "settled",       # initial plant state: settled or straight
     "load_kg": 0.0,
+    "tcas_per_side": None,    # default: 1, or 2 from 150 g of payload
+    "duration_s": None,       # default: the trajectory's duration
     "ambient_C": None,        # default: the parameter sets' own ambient
     "wind_factor": 1.0,
     "imu_noise_deg": 0.0,
@@ -92,6 +96,10 @@ def _payload(v: float) -> str | None:
     return None if 0.0 <= v <= 1.0 else "must be in [0, 1] kg"
 
 
+def _count(v: int) -> str | None:
+    return None if 1 <= v <= 8 else "must be an integer in [1, 8]"
+
+
 def _ambient(v: float) -> str | None:
     return None if -50.0 <= v <= 80.0 else "must be in [-50, 80] °C"
 
@@ -116,6 +124,10 @@ _FIELDS: dict[str, _Field] = {
     "ambient_C": _Field("float", _ambient, -50.0, False, 80.0, True),
     "wind_factor": _Field("float", _lo(0.0, True), 0.0, True, None, True),
     "imu_noise_deg": _Field("float", _lo(0.0, False), 0.0, False, None, True),
+    "method": _Field("str"),
+    "start": _Field("str"),
+    "tcas_per_side": _Field("int", _count),
+    "duration_s": _Field("float", _lo(0.0, True)),
     "lead_in_s": _Field("float", _lo(0.0, False)),
     "cycles": _Field("float", _lo(0.0, True)),
     "seed": _Field("int", _lo(0.0, False)),
@@ -304,10 +316,12 @@ def _value(key: str, value: Any, path: str, controllers: tuple[str, ...]) -> Any
     if f.kind == "str":
         if not isinstance(value, str) or not value:
             raise _err(path, f"expected a non-empty string, got {value!r}")
-        if key == "controller" and value not in controllers:
-            raise _err(path, f"unknown controller {value!r} (known: {', '.join(controllers)})")
-        if key == "trajectory" and value not in TRAJECTORIES:
-            raise _err(path, f"unknown trajectory {value!r} (known: {', '.join(TRAJECTORIES)})")
+        if key == "controller":
+            return _controller(value, path, controllers)
+        choices = {"trajectory": TRAJECTORIES, "method": ("rk4", "adaptive"),
+                   "start": ("settled", "straight")}.get(key)
+        if choices and value not in choices:
+            raise _err(path, f"unknown {key} {value!r} (known: {', '.join(choices)})")
         return value
     if f.kind == "bool":
         if not isinstance(value, bool):
@@ -398,10 +412,21 @@ def _check_support(dist: Distribution, path: str, lower: float | None, strict: b
 # ----------------------------------------------------------------------- sections
 def _controller_values() -> tuple[str, ...]:
     try:
-        from tcawrist.experiments.scenario import ControllerKind
+        from tcawrist.experiments.scenario import ALIASES, ControllerKind
     except ImportError:
         return CONTROLLERS
-    return tuple(str(k.value) for k in ControllerKind)
+    return (*(str(k.value) for k in ControllerKind), *ALIASES)
+
+
+def _controller(value: str, path: str, controllers: tuple[str, ...]) -> str:
+    """The canonical controller name (an alias such as ``nmpc`` becomes its kind)."""
+    if value not in controllers:
+        raise _err(path, f"unknown controller {value!r} (known: {', '.join(controllers)})")
+    try:
+        from tcawrist.experiments.scenario import ControllerKind
+    except ImportError:
+        return value
+    return str(ControllerKind.parse(value).value)
 
 
 def _param_targets() -> dict[str, tuple[str, str]]:

@@ -165,11 +165,14 @@ class ResultStore:
         self._lock_fh = fh
 
     def close(self) -> None:
-        """Flush buffered rows and release the lock."""
+        """Flush buffered rows and release the lock (its file goes once compacted)."""
         try:
             self.flush()
         finally:
             if self._lock_fh is not None:
+                if not self.parts_dir.exists():
+                    with contextlib.suppress(OSError):
+                        os.unlink(self._lock_fh.name)
                 self._lock_fh.close()
                 self._lock_fh = None
 
