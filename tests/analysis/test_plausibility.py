@@ -121,3 +121,26 @@ def test_format_table(reports: dict[str, Plausibility]) -> None:
     stroke = next(line for line in md if line.startswith("| ... of the rest length"))
     assert stroke.endswith("| 12.1 % | 72.0 % |")
     assert format_table([]) == ""
+
+
+def test_plausible_preset_matches_its_fit_record() -> None:
+    """The committed preset is the one its fit recorded, and it meets the fitted limit."""
+    import json
+    from importlib import resources
+
+    from tcawrist.analysis.audit import circle_frequency_limit
+
+    fit = json.loads((resources.files("tcawrist") / "presets" / "plausible_fit.json")
+                     .read_text())
+    p = params.load("plausible")
+    assert p.tca.thermal_mass_J_per_K == pytest.approx(fit["fitted"]["thermal_mass_J_per_K"])
+    assert 1e3 * p.tca.thermal_force_N_per_K == pytest.approx(
+        fit["set"]["thermal_force_mN_per_K"])
+    assert p.thermal_time_constant_s == pytest.approx(10.33, abs=0.01)
+    f15 = circle_frequency_limit(WristModel(p), math.radians(15.0), rel_tol=0.01)
+    assert f15 == pytest.approx(0.05, rel=0.02)
+    claims = fit["claims"]
+    assert not claims["range_50deg_every_direction"]["reproduced"]
+    assert not claims["workspace_steps_to_50deg_at_phi90"]["reproduced"]
+    assert claims["circle15_within_3deg_at_0.04Hz"]["reproduced"]
+    assert claims["tracking_circle20_at_60s"]["reproduced"]
