@@ -33,10 +33,11 @@ class SyntheticRunner:
     cost_s
         CPU time spent per case (busy loop, s).
     fail_when
-        ``(key, value)`` pairs: a case whose inputs match any of them raises ValueError.
+        ``(key, value)`` pairs: a case whose inputs match all of them raises ValueError
+        (empty: never).
     crash_when
-        ``(key, value)`` pairs: a case whose inputs match any of them kills its worker
-        process (``os._exit``), like a segfault would.
+        ``(key, value)`` pairs: a case whose inputs match all of them kills its worker
+        process (``os._exit``), like a segfault would (empty: never).
     """
 
     cost_s: float = 0.0
@@ -45,12 +46,11 @@ class SyntheticRunner:
 
     def __call__(self, payload: Mapping[str, Any]) -> dict[str, Any]:
         """Metrics of one case (degrees, °C, counts)."""
-        for key, value in self.crash_when:
-            if payload.get(key) == value:
-                os._exit(86)
-        for key, value in self.fail_when:
-            if payload.get(key) == value:
-                raise ValueError(f"synthetic failure for {key} = {value!r}")
+        if self.crash_when and all(payload.get(k) == v for k, v in self.crash_when):
+            os._exit(86)
+        if self.fail_when and all(payload.get(k) == v for k, v in self.fail_when):
+            what = ", ".join(f"{k} = {v!r}" for k, v in self.fail_when)
+            raise ValueError(f"synthetic failure for {what}")
         end = time.perf_counter() + self.cost_s
         acc = 0.0
         while time.perf_counter() < end:
