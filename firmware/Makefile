@@ -17,18 +17,18 @@ SIZE     ?= avr-size
 HOSTCC   ?= gcc
 
 WARN      = -Wall -Wextra -Werror
-AVRFLAGS  = -mmcu=$(MCU) -DF_CPU=$(F_CPU) -std=gnu99 -Os $(WARN) -ffunction-sections \
+AVRFLAGS  = -mmcu=$(MCU) -DF_CPU=$(F_CPU) -std=gnu11 -Os $(WARN) -ffunction-sections \
             -fdata-sections -fshort-enums $(CFLAGS_EXTRA)
 AVRLDFLAGS = -mmcu=$(MCU) -Wl,--gc-sections
 
-PORTABLE  = src/crc.c src/proto.c src/n100.c
+PORTABLE  = src/crc.c src/proto.c src/n100.c src/therm.c
 FW_SRC    = src/main.c $(PORTABLE)
 FW_HDR    = $(wildcard src/*.h)
 VECTORS   = ../tests/vectors/protocol_vectors.json
 
 SAN := $(shell echo 'int main(void){return 0;}' | $(HOSTCC) -x c - -fsanitize=address,undefined \
          -o /dev/null >/dev/null 2>&1 && echo -fsanitize=address,undefined -fno-sanitize-recover=all)
-HOSTFLAGS = -std=c99 -O1 -g $(WARN) -pedantic $(SAN)
+HOSTFLAGS = -std=c11 -O1 -g $(WARN) -pedantic $(SAN)
 
 .PHONY: all test sim flash clean size
 
@@ -47,9 +47,11 @@ size: $(BUILD)/tcawrist.elf
 	$(SIZE) $<
 	-$(SIZE) -C --mcu=$(MCU) $< 2>/dev/null || true
 
-$(BUILD)/test_host: test/test_host.c test/json_mini.c test/json_mini.h $(PORTABLE) $(FW_HDR) \
+HOST_TEST = test/test_host.c test/json_mini.c test/n100_ref.c
+
+$(BUILD)/test_host: $(HOST_TEST) test/json_mini.h test/n100_ref.h $(PORTABLE) $(FW_HDR) \
                     Makefile | $(BUILD)
-	$(HOSTCC) $(HOSTFLAGS) test/test_host.c test/json_mini.c $(PORTABLE) -o $@
+	$(HOSTCC) $(HOSTFLAGS) $(HOST_TEST) $(PORTABLE) -o $@ -lm
 
 test: $(BUILD)/test_host
 	$(BUILD)/test_host $(VECTORS)

@@ -10,10 +10,21 @@
  * (simavr delivers queued bytes at the configured baud rate; the harness only
  * follows the UART's XON/XOFF fifo flow control.)
  *   probe <ms>         print "probe <ms> <OCR of channels 0..11>"
+ *   poke  <ms> <addr> <value>   write a data-space register as the CPU would (fault
+ *                      injection, e.g. "poke 900 0x45 0" stops Timer0)
  *   end   <ms>         stop the simulation
  *
  * Every frame the firmware sends on USART0 is printed as "rx <ms> <hex>" (a
  * frame ends with its 0x00 delimiter). Lines must be sorted by time.
+ *
+ * Pin levels: after every instruction that wrote one of the registers involved (and
+ * after a reset) the harness derives the level of each channel's pin from them, as the datasheet defines it (simavr's own PWM pin model
+ * sets the pin at TOP even with OCR = 0): an input is low (the gate pull-down); an
+ * output whose compare unit is connected is high iff it produces pulses (non-inverting:
+ * OCR > 0; inverting: OCR < TOP; toggle: always); otherwise it is the PORT bit. Each
+ * change is printed as "pin <us> <channel> <level>", starting with every channel's
+ * level at cycle 0. "reset <us>" is printed whenever the CPU restarts at address 0
+ * (for example after a watchdog reset).
  */
 #include <stdint.h>
 #include <stdio.h>
@@ -49,12 +60,109 @@ static uint8_t rxbuf[4096];
 static size_t rxlen;
 static avr_t *avr;
 
-static const uint16_t OCR_ADDR[12] = {0x88, 0x8A, 0x8C, 0x98, 0x9A, 0x9C,
-                                      0xA8, 0xAA, 0xAC, 0x128, 0x12A, 0x12C};
+/* the firmware's channel map (firmware/src/main.c) */
+typedef struct {
+    uint16_t ddr, port;
+    uint8_t bit;
+    uint16_t tccra, ocr, icr;
+    uint8_t com_shift;
+} chan_t;
+enum { DDRB_ = 0x24, PORTB_ = 0x25, DDRE_ = 0x2D, PORTE_ = 0x2E, DDRH_ = 0x101, PORTH_ = 0x102,
+       DDRL_ = 0x10A, PORTL_ = 0x10B };
+static const chan_t CH[12] = {
+    {DDRH_, PORTH_, 3, 0xA0, 0xA8, 0xA6, 6},  {DDRH_, PORTH_, 4, 0xA0, 0xAA, 0xA6, 4},
+    {DDRH_, PORTH_, 5, 0xA0, 0xAC, 0xA6, 2},  {DDRE_, PORTE_, 3, 0x90, 0x98, 0x96, 6},
+    {DDRE_, PORTE_, 4, 0x90, 0x9A, 0x96, 4},  {DDRE_, PORTE_, 5, 0x90, 0x9C, 0x96, 2},
+    {DDRL_, PORTL_, 3, 0x120, 0x128, 0x126, 6}, {DDRL_, PORTL_, 4, 0x120, 0x12A, 0x126, 4},
+    {DDRL_, PORTL_, 5, 0x120, 0x12C, 0x126, 2}, {DDRB_, PORTB_, 5, 0x80, 0x88, 0x86, 6},
+    {DDRB_, PORTB_, 6, 0x80, 0x8A, 0x86, 4},  {DDRB_, PORTB_, 7, 0x80, 0x8C, 0x86, 2},
+};
 
 static uint32_t now_ms(void)
 {
     return (uint32_t)(avr->cycle / (F_CPU / 1000UL));
+}
+
+static uint64_t now_us(void)
+{
+    return avr->cycle / (F_CPU / 1000000UL);
+}
+
+static uint16_t rd16(uint16_t a)
+{
+    return (uint16_t)(avr->data[a] | (avr->data[a + 1] << 8));
+}
+
+static uint16_t pin_levels(void)
+{
+    uint16_t m = 0;
+    for (int i = 0; i < 12; i++) {
+        const chan_t *c = &CH[i];
+        int level;
+        if (!((avr->data[c->ddr] >> c->bit) & 1))
+            level = 0;
+        else {
+            int com = (avr->data[c->tccra] >> c->com_shift) & 3;
+            uint16_t ocr = rd16(c->ocr), top = rd16(c->icr);
+            if (com == 2)
+                level = ocr > 0;
+            else if (com == 3)
+                level = ocr < top;
+            else if (com == 1)
+                level = 1;
+            else
+                level = (avr->data[c->port] >> c->bit) & 1;
+        }
+        m |= (uint16_t)(level << i);
+    }
+    return m;
+}
+
+static volatile int pins_dirty = 1;
+
+static void on_reg_write(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    (void)irq;
+    (void)value;
+    (void)param;
+    pins_dirty = 1;
+}
+
+/* every register pin_levels() reads */
+static void watch_pin_registers(void)
+{
+    uint16_t regs[7 * 12];
+    int n = 0;
+    for (int i = 0; i < 12; i++) {
+        regs[n++] = CH[i].ddr;
+        regs[n++] = CH[i].port;
+        regs[n++] = CH[i].tccra;
+        regs[n++] = CH[i].ocr;
+        regs[n++] = (uint16_t)(CH[i].ocr + 1);
+        regs[n++] = CH[i].icr;
+        regs[n++] = (uint16_t)(CH[i].icr + 1);
+    }
+    for (int i = 0; i < n; i++) {
+        int seen = 0;
+        for (int j = 0; j < i; j++)
+            seen |= regs[j] == regs[i];
+        if (!seen)
+            avr_irq_register_notify(avr_iomem_getirq(avr, regs[i], NULL, AVR_IOMEM_IRQ_ALL),
+                                    on_reg_write, NULL);
+    }
+}
+
+/* write as the CPU would: through the peripheral's write handler if it has one */
+static void poke(uint16_t addr, uint8_t v)
+{
+    if (addr >= 0x20 && addr < 0x20 + MAX_IOs) {
+        avr_io_addr_t io = AVR_DATA_TO_IO(addr);
+        if (avr->io[io].w.c) {
+            avr->io[io].w.c(avr, addr, v, avr->io[io].w.param);
+            return;
+        }
+    }
+    avr->data[addr] = v;
 }
 
 static void uart0_out(struct avr_irq_t *irq, uint32_t value, void *param)
@@ -107,13 +215,24 @@ static int parse_script(const char *path)
         return -1;
     while (fgets(line, sizeof line, fp) && n_events < MAX_EVENTS) {
         char kind[16], hex[16384] = "";
-        unsigned ms;
+        unsigned ms, addr, val;
         if (line[0] == '#' || sscanf(line, "%15s %u %16383s", kind, &ms, hex) < 2)
             continue;
         event_t *e = &events[n_events++];
         e->kind = kind[0];
         e->ms = ms;
         e->cycle = (uint64_t)ms * (F_CPU / 1000UL);
+        if (strcmp(kind, "poke") == 0) { /* poke <ms> <addr> <value> */
+            if (sscanf(line, "%15s %u %x %x", kind, &ms, &addr, &val) != 4)
+                return -1;
+            e->kind = 'w';
+            e->n = 3;
+            e->data = malloc(3);
+            e->data[0] = (uint8_t)addr;
+            e->data[1] = (uint8_t)(addr >> 8);
+            e->data[2] = (uint8_t)val;
+            continue;
+        }
         e->n = strlen(hex) / 2;
         e->data = malloc(e->n + 1);
         for (size_t i = 0; i < e->n; i++) {
@@ -164,6 +283,11 @@ int main(int argc, char **argv)
     }
 
     int next = 0;
+    watch_pin_registers();
+    uint16_t levels = pin_levels();
+    avr_flashaddr_t prev_pc = avr->pc;
+    for (int i = 0; i < 12; i++)
+        printf("pin 0 %d %d\n", i, (levels >> i) & 1);
     for (;;) {
         while (next < n_events && avr->cycle >= events[next].cycle) {
             event_t *e = &events[next++];
@@ -174,8 +298,11 @@ int main(int argc, char **argv)
             else if (e->kind == 'p') {
                 printf("probe %u", e->ms);
                 for (int i = 0; i < 12; i++)
-                    printf(" %u", avr->data[OCR_ADDR[i]] | (avr->data[OCR_ADDR[i] + 1] << 8));
+                    printf(" %u", rd16(CH[i].ocr));
                 printf("\n");
+            } else if (e->kind == 'w') {
+                poke((uint16_t)(e->data[0] | (e->data[1] << 8)), e->data[2]);
+                pins_dirty = 1;
             } else if (e->kind == 'e') {
                 fflush(stdout);
                 return 0;
@@ -187,6 +314,21 @@ int main(int argc, char **argv)
         if (state == cpu_Done || state == cpu_Crashed) {
             printf("crash %u state %d\n", now_ms(), state);
             return 1;
+        }
+        if (avr->pc == 0 && prev_pc != 0) {
+            printf("reset %llu\n", (unsigned long long)now_us());
+            pins_dirty = 1; /* the reset cleared the I/O registers without a write */
+        }
+        prev_pc = avr->pc;
+        if (!pins_dirty)
+            continue;
+        pins_dirty = 0;
+        uint16_t l = pin_levels();
+        if (l != levels) {
+            for (int i = 0; i < 12; i++)
+                if (((l ^ levels) >> i) & 1)
+                    printf("pin %llu %d %d\n", (unsigned long long)now_us(), i, (l >> i) & 1);
+            levels = l;
         }
     }
 }

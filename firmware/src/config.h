@@ -8,7 +8,7 @@
 #endif
 
 #define FW_VERSION_MAJOR 0
-#define FW_VERSION_MINOR 1
+#define FW_VERSION_MINOR 2
 #define FW_VERSION_PATCH 0
 
 /* USART0 <-> host through the Mega's ATmega16U2 USB bridge. 250000 baud is
@@ -57,5 +57,64 @@
 #endif
 
 #define N_CHANNELS 12u
+
+/* Channel 11 is OC1C = PB7 = D13, the pin the Mega's stk500v2 bootloader drives as
+ * its LED output for about a second after every reset (docs/hardware.md, "Pins to
+ * avoid"). It is disabled unless built with -DPB7_CHANNEL_ENABLE=1: its cap is 0, the
+ * timer output is not connected and PB7 is driven low (LED off). Never wire a TCA to
+ * D13, enabled or not: the bootloader switches it on before this firmware runs. */
+#ifndef PB7_CHANNEL_ENABLE
+#define PB7_CHANNEL_ENABLE 0
+#endif
+
+/* ---- device-side thermal limit (firmware/src/therm.h, docs/hardware.md) ----------
+ * A per-channel upper bound of the TCA temperature, computed from the applied duty
+ * with the first-order model C dT/dt = P - lambda (T - T_amb), P = duty * V^2 / R,
+ * and the worst case of every parameter: the bound heats with the lowest thermal mass
+ * and cools with the highest, always with the lowest conductance, the highest supply
+ * voltage, the lowest TCA resistance (per TCA: TCAs in parallel on one channel each
+ * see V) and the highest ambient. A channel whose bound reaches T_MAX - MARGIN is cut
+ * (held at zero, THERMAL_LIMIT) until its bound has fallen HYST below that.
+ * Defaults: the presets' lambda 0.0235 W/K - 30 %, C from the calibrated 0.423 J/K
+ * - 31 % to the paper's 0.824 J/K + 34 %, 12 V + 5 %, 20 ohm - 5 %, 35 C ambient,
+ * T_max 150 C. Set them for a rig with e.g.
+ *   make -B all CFLAGS_EXTRA='-DTHERM_LAMBDA_MIN_UW_PER_K=20000u -DTHERM_V_MAX_MV=24500u' */
+#ifndef THERM_LAMBDA_MIN_UW_PER_K
+#define THERM_LAMBDA_MIN_UW_PER_K 16450u /* lowest conductance to ambient, uW/K */
+#endif
+#ifndef THERM_C_MIN_MJ_PER_K
+#define THERM_C_MIN_MJ_PER_K 290u /* lowest thermal mass, mJ/K (heating) */
+#endif
+#ifndef THERM_C_MAX_MJ_PER_K
+#define THERM_C_MAX_MJ_PER_K 1100u /* highest thermal mass, mJ/K (cooling) */
+#endif
+#ifndef THERM_V_MAX_MV
+#define THERM_V_MAX_MV 12600u /* highest TCA supply voltage, mV */
+#endif
+#ifndef THERM_R_MIN_MOHM
+#define THERM_R_MIN_MOHM 19000u /* lowest resistance of one TCA, mOhm */
+#endif
+#ifndef THERM_T_AMB_MAX_C
+#define THERM_T_AMB_MAX_C 35u /* highest ambient, C */
+#endif
+#ifndef THERM_T_MAX_C
+#define THERM_T_MAX_C 150u /* temperature the bound must never reach, C */
+#endif
+#ifndef THERM_MARGIN_K
+#define THERM_MARGIN_K 10u /* cut at T_MAX - MARGIN */
+#endif
+#ifndef THERM_HYST_K
+#define THERM_HYST_K 20u /* re-arm a cut channel below T_MAX - MARGIN - HYST */
+#endif
+#ifndef THERM_STEP_MS
+#define THERM_STEP_MS 10u /* integration step */
+#endif
+/* Bound at boot when no valid state survived the reset (power-on): the TCAs are
+ * assumed at the highest ambient. After any other reset (DTR, watchdog, brown-out)
+ * the bound continues from the value kept in .noinit RAM; the time spent in reset and
+ * in the bootloader is not counted as cooling. */
+#ifndef THERM_BOOT_C
+#define THERM_BOOT_C THERM_T_AMB_MAX_C
+#endif
 
 #endif

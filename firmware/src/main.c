@@ -4,26 +4,33 @@
  * USART1  Wheeltec N100 IMU, FDILink frames, IMU_BAUD 8N1 (RX1 = D19)
  * Timer0  1 ms tick
  * Timer1/3/4/5  phase-correct PWM on OCnA/B/C = 12 channels:
- *   ch 0..2  OC1A/B/C  PB5/PB6/PB7  D11/D12/D13
+ *   ch 0..2  OC4A/B/C  PH3/PH4/PH5  D6/D7/D8     (TCA 1, 2, 3 by default)
  *   ch 3..5  OC3A/B/C  PE3/PE4/PE5  D5/D2/D3
- *   ch 6..8  OC4A/B/C  PH3/PH4/PH5  D6/D7/D8
- *   ch 9..11 OC5A/B/C  PL3/PL4/PL5  D46/D45/D44
+ *   ch 6..8  OC5A/B/C  PL3/PL4/PL5  D46/D45/D44
+ *   ch 9,10  OC1A/B    PB5/PB6      D11/D12
+ *   ch 11    OC1C      PB7          D13: disabled unless PB7_CHANNEL_ENABLE (the
+ *            stk500v2 bootloader drives PB7 as its LED after every reset)
  *
  * Safety: outputs are zero at boot, on STOP, on HELLO, on any rejected host frame
  * or RX overflow, and when the command watchdog (CMD_TIMEOUT_MS) expires; every
- * duty is clamped to its channel cap (<= HARD_DUTY_CAP); the hardware watchdog
- * (120 ms) resets the MCU if the main loop stalls.
+ * duty is clamped to its channel cap (<= HARD_DUTY_CAP); a channel whose worst-case
+ * thermal bound (therm.h) reaches THERM_T_MAX_C - THERM_MARGIN_K is cut; the hardware
+ * watchdog (120 ms) is fed only when the 1 ms tick has advanced and the command
+ * watchdog has been checked, so a stalled main loop or a stopped tick resets the MCU.
  */
 #include "config.h"
 
 #include <avr/interrupt.h>
 #include <avr/io.h>
 #include <avr/wdt.h>
+#include <stddef.h>
 #include <string.h>
 #include <util/atomic.h>
 
+#include "crc.h"
 #include "n100.h"
 #include "proto.h"
+#include "therm.h"
 
 /* ---- baud-rate arithmetic, checked at compile time ---------------------- */
 
@@ -42,6 +49,18 @@
 #if N_CHANNELS > PROTO_MAX_CHANNELS
 #error "N_CHANNELS exceeds the protocol limit"
 #endif
+_Static_assert(N_CHANNELS == 12, "the pin map below has exactly 12 channels");
+_Static_assert(N_CHANNELS <= THERM_CHANNELS, "more channels than the thermal bound tracks");
+_Static_assert(HARD_DUTY_CAP <= 0xFFFFu, "HARD_DUTY_CAP is a 16-bit duty");
+_Static_assert(PWM_TOP >= 100u && PWM_TOP <= 0xFFFFu, "PWM_TOP out of range");
+_Static_assert((uint64_t)0xFFFFu * PWM_TOP + 32767u <= 0xFFFFFFFFu, "apply(): duty * PWM_TOP overflows");
+_Static_assert(CMD_TIMEOUT_MS <= 0xFFFFu && TELEMETRY_PERIOD_MS <= 0xFFFFu,
+               "HELLO_REPLY carries these as u16");
+_Static_assert(THERM_STEP_MS >= 1u && THERM_STEP_MS < CMD_TIMEOUT_MS, "THERM_STEP_MS out of range");
+
+/* Compiler barrier: the AVR has no memory reordering, but the compiler may move
+ * non-volatile buffer accesses across the volatile head/tail accesses. */
+#define BARRIER() __asm__ __volatile__("" ::: "memory")
 
 #define LATCHED_FAULTS (0xFFFFu & ~FAULT_IMU_STALE)
 
@@ -56,12 +75,22 @@ void early_init(void)
     wdt_disable(); /* a watchdog reset leaves the WDT running */
 }
 
-/* ---- ring buffers ------------------------------------------------------- */
+/* ---- ring buffers -------------------------------------------------------
+ * Single producer, single consumer; one side is an ISR. The producer writes the
+ * data byte, then (after a barrier) publishes `head`; the consumer reads `head`,
+ * then (after a barrier) the data, then (after a barrier) releases `tail`. uint8_t
+ * head/tail are read and written in one instruction, so no ATOMIC_BLOCK is needed
+ * for them. */
 
+#define RING_SIZE 256u
 typedef struct {
     volatile uint8_t head, tail; /* 256-entry buffers: uint8_t wraps for free */
-    uint8_t data[256];
+    uint8_t data[RING_SIZE];
 } ring_t;
+_Static_assert(RING_SIZE == 256u && sizeof(((ring_t *)0)->data) == 256u,
+               "ring indices are uint8_t and wrap at 256");
+_Static_assert(PROTO_MAX_FRAME <= RING_SIZE - 1u, "a whole frame must fit in the TX ring");
+_Static_assert(PROTO_MAX_FRAME <= 255u, "tx_frame() takes the frame length as uint8_t");
 
 static ring_t rx0, tx0, rx1;
 static volatile uint8_t rx_overflow;
@@ -82,6 +111,7 @@ ISR(USART0_RX_vect)
             return;
     }
     rx0.data[rx0.head] = b;
+    BARRIER();
     rx0.head = next;
 }
 
@@ -92,6 +122,7 @@ ISR(USART1_RX_vect)
     if (next == rx1.tail)
         return; /* IMU bytes lost: the FDILink CRCs reject the broken frame */
     rx1.data[rx1.head] = b;
+    BARRIER();
     rx1.head = next;
 }
 
@@ -101,7 +132,9 @@ ISR(USART0_UDRE_vect)
         UCSR0B &= (uint8_t)~_BV(UDRIE0);
         return;
     }
+    BARRIER();
     UDR0 = tx0.data[tx0.tail];
+    BARRIER();
     tx0.tail++;
 }
 
@@ -115,35 +148,76 @@ static uint32_t millis(void)
 /* Queue a whole frame or nothing (a dropped telemetry frame is harmless). */
 static uint8_t tx_frame(const uint8_t *p, uint8_t n)
 {
-    uint8_t used = (uint8_t)(tx0.head - tx0.tail);
-    if ((uint16_t)used + n > 255u)
+    uint8_t head = tx0.head;
+    uint8_t used = (uint8_t)(head - tx0.tail);
+    if ((uint16_t)used + n > RING_SIZE - 1u)
         return 0;
-    for (uint8_t i = 0; i < n; i++) {
-        tx0.data[tx0.head] = p[i];
-        tx0.head++;
-    }
-    UCSR0B |= _BV(UDRIE0);
+    for (uint8_t i = 0; i < n; i++)
+        tx0.data[(uint8_t)(head + i)] = p[i];
+    BARRIER(); /* the bytes are in the buffer before the ISR can see the new head */
+    tx0.head = (uint8_t)(head + n);
+    /* UCSR0B is outside the sbi/cbi range: |= is a load-modify-store that the UDRE
+     * ISR (which clears UDRIE0) must not interrupt */
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { UCSR0B |= _BV(UDRIE0); }
     return 1;
 }
 
-/* ---- PWM outputs -------------------------------------------------------- */
+/* Take one byte from an ISR-filled ring; returns 0 if it is empty. */
+static uint8_t ring_get(ring_t *r, uint8_t *b)
+{
+    uint8_t tail = r->tail;
+    if (tail == r->head)
+        return 0;
+    BARRIER(); /* read the data only after seeing the head that published it */
+    *b = r->data[tail];
+    BARRIER(); /* and before handing the slot back to the ISR */
+    r->tail = (uint8_t)(tail + 1u);
+    return 1;
+}
+
+/* ---- PWM outputs --------------------------------------------------------
+ * Default channel map: no pin that the stk500v2 bootloader or any boot-time code
+ * drives (docs/hardware.md, "Pins to avoid"). PB7 (OC1C, D13, the LED) is channel 11
+ * and disabled unless PB7_CHANNEL_ENABLE. */
 
 static volatile uint16_t *const OCR[N_CHANNELS] = {
-    &OCR1A, &OCR1B, &OCR1C, &OCR3A, &OCR3B, &OCR3C,
-    &OCR4A, &OCR4B, &OCR4C, &OCR5A, &OCR5B, &OCR5C,
+    &OCR4A, &OCR4B, &OCR4C, /* ch 0..2  D6 D7 D8 */
+    &OCR3A, &OCR3B, &OCR3C, /* ch 3..5  D5 D2 D3 */
+    &OCR5A, &OCR5B, &OCR5C, /* ch 6..8  D46 D45 D44 */
+    &OCR1A, &OCR1B,         /* ch 9, 10 D11 D12 */
+    &OCR1C,                 /* ch 11    D13 (PB7) */
 };
+#define PB7_CHANNEL 11u
 
 static uint16_t duty[N_CHANNELS]; /* applied (after capping), 0..65535 */
+static uint16_t ocr_now[N_CHANNELS], ocr_peak[N_CHANNELS];
 static uint16_t cap[N_CHANNELS];
 static uint16_t faults;
 static uint8_t armed;
 static uint32_t last_cmd_ms;
+static therm_t therm;
+
+static uint16_t hard_cap(uint8_t ch)
+{
+    if (ch == PB7_CHANNEL && !PB7_CHANNEL_ENABLE)
+        return 0;
+    return HARD_DUTY_CAP;
+}
 
 static void apply(uint8_t ch, uint16_t d)
 {
+    if (therm.held & (1u << ch)) { /* thermally cut: zero until the bound has cooled */
+        if (d)
+            faults |= FAULT_THERMAL_LIMIT;
+        d = 0;
+    }
     duty[ch] = d;
     /* phase-correct PWM: OCR = 0 is constantly low, OCR = TOP constantly high */
-    *OCR[ch] = (uint16_t)(((uint32_t)d * PWM_TOP + 32767UL) / 65535UL);
+    uint16_t ocr = (uint16_t)(((uint32_t)d * PWM_TOP + 32767UL) / 65535UL);
+    ocr_now[ch] = ocr;
+    if (ocr > ocr_peak[ch])
+        ocr_peak[ch] = ocr; /* the thermal step uses the highest on-time it saw */
+    *OCR[ch] = ocr;
 }
 
 static void outputs_zero(void)
@@ -168,7 +242,8 @@ static void pwm_init(void)
     ICR3 = PWM_TOP;
     ICR4 = PWM_TOP;
     ICR5 = PWM_TOP;
-    TCCR1A = coms;
+    /* OC1C stays a plain output (driven low) unless the PB7 channel is enabled */
+    TCCR1A = PB7_CHANNEL_ENABLE ? coms : (uint8_t)(coms & ~_BV(COM1C1));
     TCCR3A = coms;
     TCCR4A = coms;
     TCCR5A = coms;
@@ -180,6 +255,58 @@ static void pwm_init(void)
     DDRE |= _BV(PE3) | _BV(PE4) | _BV(PE5);
     DDRH |= _BV(PH3) | _BV(PH4) | _BV(PH5);
     DDRL |= _BV(PL3) | _BV(PL4) | _BV(PL5);
+}
+
+/* ---- thermal bound, kept across resets that keep the SRAM --------------------- */
+
+#define THERM_KEEP_MAGIC 0x7CA1u
+typedef struct {
+    uint16_t magic;
+    uint16_t held;
+    uint32_t rise[N_CHANNELS];
+    uint16_t crc;
+} therm_keep_t;
+therm_keep_t therm_keep __attribute__((section(".noinit")));
+static uint32_t therm_last_ms;
+
+static void therm_save(void)
+{
+    therm_keep.magic = THERM_KEEP_MAGIC;
+    therm_keep.held = therm.held;
+    memcpy(therm_keep.rise, therm.rise, sizeof therm_keep.rise);
+    therm_keep.crc = crc16_ccitt_false((const uint8_t *)&therm_keep, offsetof(therm_keep_t, crc));
+}
+
+static void therm_restore(void)
+{
+    therm_init(&therm, THERM_BOOT_RISE);
+    if (therm_keep.magic == THERM_KEEP_MAGIC &&
+        therm_keep.crc == crc16_ccitt_false((const uint8_t *)&therm_keep,
+                                            offsetof(therm_keep_t, crc))) {
+        memcpy(therm.rise, therm_keep.rise, sizeof therm_keep.rise);
+        therm.held = therm_keep.held;
+        if (therm.held)
+            faults |= FAULT_THERMAL_LIMIT;
+    }
+    therm_save();
+}
+
+/* Advance the bounds by every whole step since the last call; cut channels whose
+ * bound reached the limit. */
+static void therm_run(uint32_t now)
+{
+    while ((uint32_t)(now - therm_last_ms) >= THERM_STEP_MS) {
+        therm_last_ms += THERM_STEP_MS;
+        uint16_t cut = therm_step(&therm, ocr_peak, N_CHANNELS);
+        memcpy(ocr_peak, ocr_now, sizeof ocr_peak);
+        if (cut) {
+            faults |= FAULT_THERMAL_LIMIT;
+            for (uint8_t i = 0; i < N_CHANNELS; i++)
+                if (cut & (1u << i))
+                    apply(i, 0);
+        }
+        therm_save();
+    }
 }
 
 static void hw_init(void)
@@ -298,6 +425,7 @@ static void send_telemetry(uint32_t now)
         t->quat[0] = 1.0f;
     }
     t->ch.n = N_CHANNELS;
+    _Static_assert(sizeof duty <= sizeof t->ch.duty, "telemetry duty array too small");
     memcpy(t->ch.duty, duty, sizeof duty);
     send(&m);
 }
@@ -349,7 +477,7 @@ static void handle(const proto_msg_t *m)
             break;
         }
         for (uint8_t i = 0; i < m->u.ch.n; i++) {
-            cap[i] = m->u.ch.duty[i] < HARD_DUTY_CAP ? m->u.ch.duty[i] : HARD_DUTY_CAP;
+            cap[i] = m->u.ch.duty[i] < hard_cap(i) ? m->u.ch.duty[i] : hard_cap(i);
             if (duty[i] > cap[i])
                 apply(i, cap[i]);
         }
@@ -366,7 +494,8 @@ static void handle(const proto_msg_t *m)
 int main(void)
 {
     for (uint8_t i = 0; i < N_CHANNELS; i++)
-        cap[i] = HARD_DUTY_CAP;
+        cap[i] = hard_cap(i);
+    therm_restore(); /* before the first apply(): a cut channel stays cut */
     hw_init();
     outputs_zero();
     proto_decoder_init(&dec);
@@ -378,31 +507,36 @@ int main(void)
     wdt_enable(WDTO_120MS);
     sei();
     send_hello_reply(); /* boot announcement: tells the host the MCU (re)started */
-    uint32_t last_tel = millis();
+    uint32_t last_tel = millis(), wdt_fed_ms = last_tel;
+    therm_last_ms = last_tel;
 
     for (;;) {
-        wdt_reset();
-        while (rx0.tail != rx0.head) {
+        uint8_t b;
+        while (ring_get(&rx0, &b)) {
             proto_msg_t m;
-            uint8_t b = rx0.data[rx0.tail];
-            rx0.tail++;
             int r = proto_decoder_feed(&dec, b, &m);
             if (r == 1)
                 handle(&m);
             else if (r < 0)
                 fault_nak(dec.err_seq, dec.err_type, dec.last_error);
         }
-        if (rx_overflow) {
+        uint8_t ovf;
+        ATOMIC_BLOCK(ATOMIC_RESTORESTATE)
+        {
+            ovf = rx_overflow;
             rx_overflow = 0;
+        }
+        if (ovf) {
             faults |= FAULT_RX_OVERFLOW;
             outputs_zero();
         }
-        while (rx1.tail != rx1.head) {
+        for (;;) {
             uint8_t chunk[32], n = 0;
-            while (n < sizeof chunk && rx1.tail != rx1.head) {
-                chunk[n++] = rx1.data[rx1.tail];
-                rx1.tail++;
-            }
+            _Static_assert(sizeof chunk <= 255u, "chunk length is uint8_t");
+            while (n < sizeof chunk && ring_get(&rx1, &chunk[n]))
+                n++;
+            if (n == 0)
+                break;
             n100_feed(&imu, chunk, n, on_imu, NULL);
         }
         /* header-CRC misses are normal while locking on mid-stream; a frame
@@ -417,6 +551,7 @@ int main(void)
             outputs_zero();
             faults |= FAULT_WATCHDOG_TRIPPED;
         }
+        therm_run(now);
         if (!imu_valid || (now - imu_last_ms) > IMU_STALE_MS)
             faults |= FAULT_IMU_STALE;
         else
@@ -424,6 +559,14 @@ int main(void)
         if ((now - last_tel) >= TELEMETRY_PERIOD_MS) {
             last_tel = now;
             send_telemetry(now);
+        }
+        /* Feed the hardware watchdog only when the tick has advanced since the last
+         * feed, after the command watchdog and the thermal bound were checked against
+         * it: a stopped Timer0 (frozen millis()) would silence both, so it must end in
+         * a reset rather than in a main loop that keeps running with the outputs on. */
+        if (now != wdt_fed_ms) {
+            wdt_fed_ms = now;
+            wdt_reset();
         }
     }
 }

@@ -54,10 +54,10 @@ uint32_t n100_rejected(const n100_parser_t *p)
     return p->hdr_crc_err + p->pay_crc_err + p->end_err + p->len_err;
 }
 
-static void drop(n100_parser_t *p, uint16_t k)
+/* Reject the candidate at buf[start]: resume at the next byte. */
+static void reject(n100_parser_t *p)
 {
-    memmove(p->buf, p->buf + k, (size_t)(p->len - k));
-    p->len = (uint16_t)(p->len - k);
+    p->start++;
     p->hdr_ok = 0;
 }
 
@@ -83,58 +83,63 @@ static void decode_payload(uint8_t type, const uint8_t *pl, n100_frame_t *f)
     }
 }
 
-/* Consume as many complete candidates at the start of buf as possible. */
+/* Consume as many complete candidates from buf[start..len) as possible. */
 static size_t process(n100_parser_t *p, n100_callback_t cb, void *ctx)
 {
     size_t found = 0;
     for (;;) {
-        if (p->len == 0)
+        uint16_t avail = (uint16_t)(p->len - p->start);
+        const uint8_t *c = p->buf + p->start;
+        if (avail == 0) {
+            p->start = p->len = 0;
             return found;
-        if (p->buf[0] != N100_HEADER) {
+        }
+        if (c[0] != N100_HEADER) {
             uint16_t k = 1;
-            while (k < p->len && p->buf[k] != N100_HEADER)
+            while (k < avail && c[k] != N100_HEADER)
                 k++;
             p->discarded += k;
-            drop(p, k);
+            p->start = (uint16_t)(p->start + k);
+            p->hdr_ok = 0;
             continue;
         }
-        if (p->len < N100_HEADER_SIZE)
+        if (avail < N100_HEADER_SIZE)
             return found;
-        uint8_t type = p->buf[1], len = p->buf[2];
+        uint8_t type = c[1], len = c[2];
         if (!p->hdr_ok) {
-            if (crc8_maxim(p->buf, 4) != p->buf[4]) {
+            if (crc8_maxim(c, 4) != c[4]) {
                 p->hdr_crc_err++;
-                drop(p, 1);
+                reject(p);
                 continue;
             }
             if ((type == N100_TYPE_IMU && len != N100_IMU_LEN) ||
                 (type == N100_TYPE_AHRS && len != N100_AHRS_LEN)) {
                 p->len_err++;
-                drop(p, 1);
+                reject(p);
                 continue;
             }
             p->hdr_ok = 1;
         }
         uint16_t total = (uint16_t)(N100_HEADER_SIZE + len + 1u);
-        if (p->len < total)
+        if (avail < total)
             return found;
-        if (p->buf[total - 1] != N100_END) {
+        if (c[total - 1] != N100_END) {
             p->end_err++;
-            drop(p, 1);
+            reject(p);
             continue;
         }
-        uint16_t crc = (uint16_t)(((uint16_t)p->buf[5] << 8) | p->buf[6]);
-        if (crc16_xmodem(p->buf + N100_HEADER_SIZE, len) != crc) {
+        uint16_t crc = (uint16_t)(((uint16_t)c[5] << 8) | c[6]);
+        if (crc16_xmodem(c + N100_HEADER_SIZE, len) != crc) {
             p->pay_crc_err++;
-            drop(p, 1);
+            reject(p);
             continue;
         }
         if (type == N100_TYPE_IMU || type == N100_TYPE_AHRS) {
             n100_frame_t f;
             memset(&f, 0, sizeof f);
             f.type = type;
-            f.seq = p->buf[3];
-            decode_payload(type, p->buf + N100_HEADER_SIZE, &f);
+            f.seq = c[3];
+            decode_payload(type, c + N100_HEADER_SIZE, &f);
             p->ok++;
             found++;
             if (cb)
@@ -142,7 +147,8 @@ static size_t process(n100_parser_t *p, n100_callback_t cb, void *ctx)
         } else {
             p->skipped++;
         }
-        drop(p, total);
+        p->start = (uint16_t)(p->start + total);
+        p->hdr_ok = 0;
     }
 }
 
@@ -151,9 +157,22 @@ size_t n100_feed(n100_parser_t *p, const uint8_t *data, size_t n, n100_callback_
 {
     size_t found = 0;
     for (size_t i = 0; i < n; i++) {
-        if (p->len == 0 && data[i] != N100_HEADER) {
+        if (p->len == p->start && data[i] != N100_HEADER) {
             p->discarded++; /* fast path while hunting for a header */
             continue;
+        }
+        if (p->len == sizeof p->buf) {
+            /* full: the candidate at start is incomplete, so start > 0 (a candidate
+             * is at most N100_MAX_FRAME bytes); move it to the front */
+            if (p->start == 0) { /* cannot happen; never overflow buf if it did */
+                p->len_err++;
+                reject(p);
+            }
+            uint16_t keep = (uint16_t)(p->len - p->start);
+            memmove(p->buf, p->buf + p->start, keep);
+            p->moved += keep;
+            p->start = 0;
+            p->len = keep;
         }
         p->buf[p->len++] = data[i];
         found += process(p, cb, ctx);

@@ -21,6 +21,11 @@
 #define N100_HEADER_SIZE 7u
 #define N100_MAX_FRAME (N100_HEADER_SIZE + 255u + 1u)
 
+_Static_assert(N100_IMU_LEN == 12u * 4u + 8u && N100_AHRS_LEN == 10u * 4u + 8u,
+               "payload layouts: float32 fields + int64 timestamp");
+_Static_assert(N100_IMU_LEN >= N100_AHRS_LEN, "n100_build's payload buffer is N100_IMU_LEN");
+_Static_assert(N100_MAX_FRAME <= 0xFFFFu, "n100_parser_t offsets are uint16_t");
+
 typedef struct {
     float gyro[3], acc[3], mag[3];
     float temperature, pressure, pressure_temperature;
@@ -43,13 +48,18 @@ typedef struct {
     } u;
 } n100_frame_t;
 
+/* The candidate frame is buf[start..len). A rejected candidate advances `start` by
+ * one byte (no copying); the bytes are moved to the front of buf only when buf is full
+ * and the candidate still needs more, so resynchronising costs O(1) per rejected
+ * header, and each candidate whose header passes costs O(its length) once. */
 typedef struct {
     uint8_t buf[N100_MAX_FRAME];
-    uint16_t len;
-    uint8_t hdr_ok; /* header of buf[0..6] already verified */
+    uint16_t start, len;
+    uint8_t hdr_ok; /* header of the candidate at buf[start] already verified */
     uint32_t ok, skipped;
     uint32_t hdr_crc_err, pay_crc_err, end_err, len_err;
     uint32_t discarded;
+    uint32_t moved; /* bytes moved by compaction (a work counter for the tests) */
 } n100_parser_t;
 
 typedef void (*n100_callback_t)(const n100_frame_t *frame, void *ctx);

@@ -4,7 +4,7 @@
 
 #include "crc.h"
 
-typedef char proto_float_is_32bit[(sizeof(float) == 4) ? 1 : -1];
+_Static_assert(sizeof(float) == 4, "telemetry floats are IEEE-754 binary32");
 
 /* ---- little-endian helpers ------------------------------------------- */
 
@@ -125,7 +125,12 @@ static uint8_t *put_channels(uint8_t *p, const proto_channels_t *c)
 
 size_t proto_encode_body(const proto_msg_t *m, uint8_t *body, size_t cap)
 {
+    /* Every case below writes at most PROTO_MAX_PAYLOAD bytes after the header (the
+     * asserts in proto.h), and the CRC after them, so tmp cannot overflow before
+     * the length check at the end. */
     uint8_t tmp[PROTO_MAX_BODY];
+    _Static_assert(sizeof tmp == PROTO_HEADER_SIZE + PROTO_MAX_PAYLOAD + PROTO_CRC_SIZE,
+                   "tmp holds header, the largest payload and the CRC");
     uint8_t *p = tmp + PROTO_HEADER_SIZE;
     switch (m->type) {
     case PROTO_HELLO:
@@ -197,6 +202,7 @@ size_t proto_encode_body(const proto_msg_t *m, uint8_t *body, size_t cap)
 size_t proto_encode(const proto_msg_t *m, uint8_t *out, size_t cap)
 {
     uint8_t body[PROTO_MAX_BODY];
+    _Static_assert(PROTO_MAX_FRAME >= PROTO_MAX_ENCODED + 1u, "COBS output + delimiter");
     size_t n = proto_encode_body(m, body, sizeof body);
     if (n == 0 || cap < 2)
         return 0;

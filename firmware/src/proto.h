@@ -22,6 +22,20 @@
 #define PROTO_MAX_CHANNELS 16u
 #define PROTO_TELEMETRY_FIXED 47u /* bytes before the channel count */
 
+/* Buffer-size relations the codec relies on (proto_encode_body writes a message into
+ * a PROTO_MAX_BODY buffer before it checks the length; the streaming decoder counts
+ * bytes in a uint8_t). */
+_Static_assert(PROTO_TELEMETRY_FIXED + 1u + 2u * PROTO_MAX_CHANNELS <= PROTO_MAX_PAYLOAD,
+               "the largest TELEMETRY must fit PROTO_MAX_PAYLOAD");
+_Static_assert(1u + 2u * PROTO_MAX_CHANNELS <= PROTO_MAX_PAYLOAD,
+               "the largest SET_POWERS/SET_CAPS must fit PROTO_MAX_PAYLOAD");
+_Static_assert(12u <= PROTO_MAX_PAYLOAD, "HELLO_REPLY must fit PROTO_MAX_PAYLOAD");
+_Static_assert(PROTO_MAX_PAYLOAD <= 255u, "the length byte is a u8");
+_Static_assert(PROTO_MAX_ENCODED <= 255u, "proto_decoder_t.len is a uint8_t");
+_Static_assert(PROTO_MAX_FRAME == PROTO_MAX_ENCODED + 1u, "frame = COBS body + delimiter");
+_Static_assert(PROTO_MAX_ENCODED >= PROTO_MAX_BODY + (PROTO_MAX_BODY + 253u) / 254u,
+               "COBS worst-case overhead");
+
 enum proto_type {
     PROTO_HELLO = 0x01,
     PROTO_SET_POWERS = 0x02,
@@ -56,6 +70,7 @@ enum proto_nak {
 #define FAULT_BROWNOUT_RESET (1u << 5)
 #define FAULT_RX_OVERFLOW (1u << 6)
 #define FAULT_IMU_CRC_ERROR (1u << 7)
+#define FAULT_THERMAL_LIMIT (1u << 8) /* a channel's device-side thermal bound hit its limit */
 
 typedef struct {
     uint8_t n;

@@ -6,7 +6,10 @@
  * decoded back; 3. every invalid frame rejected with the expected NAK code;
  * 4. N100 vectors, invalid frames and the mixed stream; 5. seeded fuzzing of
  * both parsers (>= 100000 mutated frames each) with an oracle: any accepted
- * frame must re-encode to exactly the bytes it was decoded from.
+ * frame must re-encode to exactly the bytes it was decoded from; 6. the N100 resync
+ * against the previous (memmove) parser on streams with bursts of 0xFC: same frames,
+ * same counters, bounded work; 7. the thermal bound: above every plausible TCA,
+ * close to the worst-case model, cut and re-arm times; 8. the fault-flag table.
  * Built with -fsanitize=address,undefined by `make test` when available.
  */
 #define _GNU_SOURCE /* memmem */
@@ -14,11 +17,14 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <math.h>
 
 #include "../src/crc.h"
 #include "../src/n100.h"
 #include "../src/proto.h"
+#include "../src/therm.h"
 #include "json_mini.h"
+#include "n100_ref.h"
 
 #define FUZZ_CASES 150000L
 
@@ -655,6 +661,287 @@ static void fuzz_n100(void)
            valid_total);
 }
 
+/* ---- N100 resync: new parser vs the reference, bursts of 0xFC --------------- */
+
+typedef struct {
+    uint8_t *b;
+    size_t n, cap;
+} bytelog_t;
+
+static void log_put(bytelog_t *l, const uint8_t *d, size_t n)
+{
+    if (l->n + n > l->cap) {
+        l->cap = 2 * (l->n + n);
+        l->b = realloc(l->b, l->cap);
+        if (!l->b)
+            exit(3);
+    }
+    memcpy(l->b + l->n, d, n);
+    l->n += n;
+}
+
+static void new_cb(const n100_frame_t *f, void *ctx)
+{
+    uint8_t re[N100_MAX_FRAME];
+    size_t n = n100_build(f, re, sizeof re);
+    log_put((bytelog_t *)ctx, re, n);
+}
+
+static void ref_cb(const uint8_t *frame, size_t n, void *ctx)
+{
+    log_put((bytelog_t *)ctx, frame, n);
+}
+
+/* A header that passes CRC-8 for an unknown type and the longest payload, so the
+ * parser buffers 263 bytes before it can reject the candidate. */
+static size_t fake_long_header(uint8_t *out)
+{
+    out[0] = N100_HEADER;
+    out[1] = 0x77;
+    out[2] = 255;
+    out[3] = (uint8_t)rnd();
+    out[4] = crc8_maxim(out, 4);
+    out[5] = (uint8_t)rnd();
+    out[6] = (uint8_t)rnd();
+    return 7;
+}
+
+/* Append one random segment to s (at most 2 * N100_MAX_FRAME + 700 bytes). */
+static size_t stream_segment(uint8_t *s, long *frames)
+{
+    size_t n = 0, k;
+    switch (rnd() % 8) {
+    case 0: /* burst of 0xFC */
+    case 1:
+        k = 1 + rnd() % 700;
+        memset(s, N100_HEADER, k);
+        return k;
+    case 2: /* fake long header, a payload of 0xFC, wrong end byte */
+        n = fake_long_header(s);
+        memset(s + n, N100_HEADER, 256);
+        return n + 256;
+    case 3: { /* garbage with many 0xFC */
+        k = 1 + rnd() % 300;
+        for (size_t i = 0; i < k; i++)
+            s[i] = (rnd() & 3) ? N100_HEADER : (uint8_t)rnd();
+        return k;
+    }
+    case 4: { /* corrupted or truncated frame */
+        n = n100_random(s, NULL);
+        if (rnd() & 1)
+            s[rnd() % n] ^= (uint8_t)(1u + rnd() % 255u);
+        else
+            n = 1 + rnd() % (n - 1);
+        return n;
+    }
+    case 5: { /* valid frame of an unknown type (skipped), payload of 0xFC */
+        uint8_t pl[255];
+        uint8_t len = (uint8_t)rnd();
+        memset(pl, N100_HEADER, len);
+        return n100_build_raw(0x50, (uint8_t)rnd(), pl, len, s, N100_MAX_FRAME);
+    }
+    default: /* valid frame */
+        (*frames)++;
+        return n100_random(s, NULL);
+    }
+}
+
+static void test_n100_resync(void)
+{
+    enum { STREAM = 1 << 21 };
+    uint8_t *s = malloc(STREAM + 4096);
+    long frames = 0;
+    size_t n = 0;
+    if (!s)
+        exit(3);
+    while (n < STREAM)
+        n += stream_segment(s + n, &frames);
+    n100_parser_t p;
+    n100_ref_t r;
+    bytelog_t got = {0}, want = {0};
+    n100_init(&p);
+    n100_ref_init(&r);
+    for (size_t i = 0; i < n;) { /* random chunking, the same for both */
+        size_t c = 1 + rnd() % 97;
+        if (c > n - i)
+            c = n - i;
+        n100_feed(&p, s + i, c, new_cb, &got);
+        n100_ref_feed(&r, s + i, c, ref_cb, &want);
+        i += c;
+    }
+    CHECK(got.n == want.n && memcmp(got.b, want.b, got.n) == 0,
+          "n100 resync: frames differ from the reference parser");
+    CHECK(p.ok == r.ok && p.skipped == r.skipped && p.hdr_crc_err == r.hdr_crc_err &&
+              p.pay_crc_err == r.pay_crc_err && p.end_err == r.end_err &&
+              p.len_err == r.len_err && p.discarded == r.discarded,
+          "n100 resync: counters differ from the reference parser");
+    CHECK(p.ok >= (uint32_t)frames, "n100 resync: %u of %ld frames", p.ok, frames);
+    /* linear work: never more bytes moved than fed */
+    CHECK(p.moved <= n, "n100 resync: %u bytes moved for %zu fed", p.moved, n);
+    printf("n100 resync: %zu bytes, %ld frames, %u found, %u header rejects; "
+           "bytes moved %u (reference parser %llu)\n",
+           n, frames, p.ok, p.hdr_crc_err, p.moved, (unsigned long long)r.moved);
+
+    /* the worst case of the old parser: every candidate inside a buffered 263 bytes */
+    n = 0;
+    frames = 0;
+    while (n < STREAM / 4) {
+        n += fake_long_header(s + n);
+        memset(s + n, N100_HEADER, 256);
+        n += 256;
+    }
+    n += n100_random(s + n, NULL);
+    n100_init(&p);
+    n100_ref_init(&r);
+    free(got.b);
+    memset(&got, 0, sizeof got);
+    n100_feed(&p, s, n, new_cb, &got);
+    n100_ref_feed(&r, s, n, NULL, NULL);
+    CHECK(p.ok == 1 && r.ok == 1 && p.hdr_crc_err == r.hdr_crc_err && p.end_err == r.end_err,
+          "n100 0xFC bursts: frame after the bursts not found");
+    /* each byte is moved at most once (the candidate it belongs to needs 263
+     * contiguous bytes); the reference moved ~262 bytes per rejected candidate */
+    CHECK(p.moved <= n, "n100 0xFC bursts: %u bytes moved for %zu fed", p.moved, n);
+    CHECK(r.moved > 50u * (uint64_t)n, "n100 0xFC bursts: reference did not show its cost");
+    printf("n100 0xFC bursts: %zu bytes; bytes moved %u (%.2f/byte), reference %llu (%.0f/byte)\n",
+           n, p.moved, (double)p.moved / (double)n, (unsigned long long)r.moved,
+           (double)r.moved / (double)n);
+    free(got.b);
+    free(want.b);
+    free(s);
+}
+
+/* ---- thermal bound ----------------------------------------------------------- */
+
+static double urand(void)
+{
+    return (double)rnd() / 4294967296.0;
+}
+
+static double bound_c(uint32_t rise)
+{
+    return (double)THERM_T_AMB_MAX_C + (double)rise / (double)THERM_ONE_K;
+}
+
+/* Exact step of the first-order model in double precision. */
+static double model_step(double T, double f, double V, double R, double lam, double C, double Ta)
+{
+    double h = THERM_STEP_MS / 1000.0, P = f * V * V / R;
+    double ss = Ta + P / lam, a = exp(-h * lam / C);
+    return ss + (T - ss) * a;
+}
+
+static void test_therm(void)
+{
+    const double lam = THERM_LAMBDA_MIN_UW_PER_K * 1e-6, cmin = THERM_C_MIN_MJ_PER_K * 1e-3,
+                 cmax = THERM_C_MAX_MJ_PER_K * 1e-3, vmax = THERM_V_MAX_MV * 1e-3,
+                 rmin = THERM_R_MIN_MOHM * 1e-3, tamb = THERM_T_AMB_MAX_C;
+    /* 1. above every plausible TCA: random rigs inside the box, random duty */
+    long violations = 0, steps = 0;
+    double worst = 1e9;
+    for (int rig = 0; rig < 400; rig++) {
+        double l = lam * (1.0 + 2.0 * urand()), C = cmin + (cmax - cmin) * urand();
+        double V = vmax * (0.7 + 0.3 * urand()), R = rmin * (1.0 + urand());
+        double Ta = tamb - 30.0 * urand(), T = Ta + (rig % 4 == 0 ? 0.0 : 0.0);
+        if (rig % 5 == 0) { /* corners */
+            l = lam;
+            C = (rig % 10 == 0) ? cmin : cmax;
+            V = vmax;
+            R = rmin;
+            Ta = tamb;
+        }
+        uint32_t rise = 0;
+        uint16_t ocr = 0;
+        for (int k = 0; k < 30000; k++, steps++) {
+            if (rnd() % 300 == 0)
+                ocr = (rnd() & 1) ? (uint16_t)(rnd() % (PWM_TOP + 1)) : 0;
+            T = model_step(T, (double)ocr / PWM_TOP, V, R, l, C, Ta);
+            rise = therm_advance(rise, ocr);
+            double margin = bound_c(rise) - T;
+            if (margin < -1e-9)
+                violations++;
+            if (margin < worst)
+                worst = margin;
+        }
+    }
+    CHECK(violations == 0, "therm: bound below a plausible TCA in %ld of %ld steps (min %.6f K)",
+          violations, steps, worst);
+    /* 2. close to the exact worst-case model (heating with C_min, cooling with C_max) */
+    double T = tamb, maxerr = 0, minerr = 1e9;
+    uint32_t rise = 0;
+    for (int k = 0; k < 60000; k++) {
+        uint16_t ocr = (k / 6000) % 2 == 0 ? (uint16_t)(PWM_TOP * 4 / 5) : 0;
+        if (k >= 30000)
+            ocr = (uint16_t)((k / 1500) % 3 * PWM_TOP / 4);
+        double ss = tamb + (double)ocr / PWM_TOP * vmax * vmax / rmin / lam;
+        T = model_step(T, (double)ocr / PWM_TOP, vmax, rmin, lam, T < ss ? cmin : cmax, tamb);
+        rise = therm_advance(rise, ocr);
+        double e = bound_c(rise) - T;
+        maxerr = e > maxerr ? e : maxerr;
+        minerr = e < minerr ? e : minerr;
+    }
+    CHECK(minerr > -1e-9 && maxerr < 0.25, "therm: bound vs worst-case model %.4f .. %.4f K",
+          minerr, maxerr);
+    /* 3. cut at full duty (the 80 % hard cap) from the boot value, vs the closed form */
+    therm_t t;
+    therm_init(&t, THERM_BOOT_RISE);
+    uint16_t full[THERM_CHANNELS] = {0};
+    full[0] = (uint16_t)(((uint32_t)HARD_DUTY_CAP * PWM_TOP + 32767u) / 65535u);
+    long k_cut = -1;
+    for (long k = 1; k < 1000000 && k_cut < 0; k++)
+        if (therm_step(&t, full, THERM_CHANNELS) & 1u)
+            k_cut = k;
+    double f = full[0] / (double)PWM_TOP, ss = f * vmax * vmax / rmin / lam;
+    double t_pred = -(cmin / lam) * log(1.0 - ((double)THERM_CUT_C - tamb) / ss);
+    double t_cut = k_cut * (THERM_STEP_MS / 1000.0);
+    CHECK(k_cut > 0 && fabs(t_cut - t_pred) <= 2.0 * THERM_STEP_MS / 1000.0,
+          "therm: cut after %.3f s, closed form %.3f s", t_cut, t_pred);
+    CHECK(t.held == 1u && bound_c(t.rise[0]) < THERM_T_MAX_C, "therm: held mask / bound at cut");
+    /* 4. re-arm after cooling with C_max below CUT - HYST */
+    uint16_t zero[THERM_CHANNELS] = {0};
+    long k_rearm = -1;
+    double from = t.rise[0] / (double)THERM_ONE_K;
+    for (long k = 1; k < 10000000 && k_rearm < 0; k++) {
+        therm_step(&t, zero, THERM_CHANNELS);
+        if (!(t.held & 1u))
+            k_rearm = k;
+    }
+    double t_re = -(cmax / lam) * log(((double)THERM_CUT_C - THERM_HYST_K - tamb) / from);
+    CHECK(k_rearm > 0 && k_rearm * (THERM_STEP_MS / 1000.0) >= t_re - 0.02 &&
+              k_rearm * (THERM_STEP_MS / 1000.0) <= t_re * 1.01 + 0.05,
+          "therm: re-armed after %.3f s, closed form %.3f s", k_rearm * (THERM_STEP_MS / 1000.0),
+          t_re);
+    printf("therm: cut at full duty (OCR %u/%u) after %.2f s (closed form %.3f s); "
+           "re-armed after %.1f s; bound - plausible TCA >= %.6f K over %ld steps\n",
+           full[0], (unsigned)PWM_TOP, t_cut, t_pred, k_rearm * (THERM_STEP_MS / 1000.0), worst,
+           steps);
+}
+
+/* ---- fault flags: C macros == the shared table ----------------------------------- */
+
+static void test_fault_flags(int root)
+{
+    static const struct { const char *name; unsigned bit; } F[] = {
+        {"WATCHDOG_TRIPPED", FAULT_WATCHDOG_TRIPPED}, {"PROTOCOL_ERROR", FAULT_PROTOCOL_ERROR},
+        {"IMU_STALE", FAULT_IMU_STALE}, {"DUTY_CAPPED", FAULT_DUTY_CAPPED},
+        {"HW_WATCHDOG_RESET", FAULT_HW_WATCHDOG_RESET}, {"BROWNOUT_RESET", FAULT_BROWNOUT_RESET},
+        {"RX_OVERFLOW", FAULT_RX_OVERFLOW}, {"IMU_CRC_ERROR", FAULT_IMU_CRC_ERROR},
+        {"THERMAL_LIMIT", FAULT_THERMAL_LIMIT},
+    };
+    int tab = json_get(pool, root, "fault_flags");
+    CHECK(tab >= 0, "vectors: no fault_flags table");
+    if (tab < 0)
+        return;
+    int count = 0;
+    for (int v = pool[tab].first; v >= 0; v = pool[v].next)
+        count++;
+    CHECK(count == (int)(sizeof F / sizeof F[0]), "fault_flags: %d names in the table", count);
+    for (size_t i = 0; i < sizeof F / sizeof F[0]; i++) {
+        int k = json_get(pool, tab, F[i].name);
+        CHECK(k >= 0 && pool[k].inum == (long long)F[i].bit, "fault flag %s", F[i].name);
+    }
+}
+
 int main(int argc, char **argv)
 {
     const char *path = argc > 1 ? argv[1] : "../tests/vectors/protocol_vectors.json";
@@ -677,8 +964,11 @@ int main(int argc, char **argv)
     int ni = test_invalid(root);
     int nn = test_n100(root);
     printf("vectors: %d messages, %d invalid frames, %d n100 cases\n", nm, ni, nn);
+    test_fault_flags(root);
     fuzz_proto();
     fuzz_n100();
+    test_n100_resync();
+    test_therm();
     printf("%s: %d checks, %d failures\n", failures ? "FAILED" : "OK", checks, failures);
     return failures ? 1 : 0;
 }

@@ -114,7 +114,7 @@ def test_simavr_handshake_powers_watchdog_and_faults() -> None:
         "probe 990",
         f"send 1000 {garbage.hex()}",
         "probe 1050",
-        send(1060, p.SetPowers(duties=(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 65535), seq=5)),
+        send(1060, p.SetPowers(duties=(0,) * 10 + (65535, 65535), seq=5)),
         "probe 1075",
         send(1080, p.Stop(seq=6)),
         "probe 1095",
@@ -163,8 +163,9 @@ def test_simavr_handshake_powers_watchdog_and_faults() -> None:
     assert probes[1050] == [0] * 12
     err = [m for t, m in tel if 1005 <= t < 1100]
     assert err and all(p.FaultFlag.PROTOCOL_ERROR in m.faults and m.rx_rejected == 1 for m in err)
-    # channel 11 (OC5C) works, STOP zeroes and is acknowledged
-    assert probes[1075][11] == 800 and probes[1075][:11] == [0] * 11
+    # channel 10 (OC1B) works; channel 11 (OC1C = PB7, the bootloader's LED pin) is
+    # disabled: capped at 0. STOP zeroes and is acknowledged
+    assert probes[1075][10] == 800 and probes[1075][:10] == [0] * 10 and probes[1075][11] == 0
     assert probes[1095] == [0] * 12
     acks = [m for _, m in msgs if isinstance(m, p.Ack)]
     assert [(a.acked_seq, a.acked_type) for a in acks] == [

@@ -99,6 +99,14 @@ def messages() -> list[Any]:
             seq=99,
         ),
         Telemetry(
+            time_ms=5273,
+            faults=FaultFlag.THERMAL_LIMIT | FaultFlag.DUTY_CAPPED,
+            last_rx_seq=17,
+            imu_age_ms=3,
+            duties=(0, 52428, 52428) + (0,) * 9,
+            seq=7,
+        ),
+        Telemetry(
             time_ms=0xFFFFFFFF,
             faults=FaultFlag(0xFF),
             last_rx_seq=0,
@@ -280,6 +288,7 @@ def build() -> dict[str, Any]:
         "n100_frames": frames,
         "n100_invalid": inv,
         "n100_stream": stream,
+        "fault_flags": {f.name: int(f) for f in FaultFlag if f.name and f.value},
     }
 
 

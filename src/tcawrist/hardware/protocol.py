@@ -134,6 +134,9 @@ class FaultFlag(enum.IntFlag):
     BROWNOUT_RESET = 1 << 5
     RX_OVERFLOW = 1 << 6
     IMU_CRC_ERROR = 1 << 7
+    THERMAL_LIMIT = 1 << 8
+    """The device-side thermal bound of a channel reached its limit; that channel is
+    held at zero until the bound has cooled (``docs/hardware.md``, safety)."""
 
 
 class ResetCause(enum.IntFlag):
