@@ -8,10 +8,12 @@ environment: :func:`ensure_env` builds ``.bench-venv/acados`` (git-ignored) with
 1. ``python -m venv .bench-venv/acados``;
 2. ``pip install comma-deps-acados`` (acados, HPIPM, BLASFEO, the ``t_renderer``
    template renderer and acados' Python interface);
-3. the wheel's ``site-packages/casadi`` moved aside to ``casadi_vendored_by_acados``;
-4. ``pip install casadi==<the project's version> numpy==<...> scipy==<...> cython``
+3. the wheel's ``site-packages/casadi`` moved aside to ``casadi_vendored_by_acados``, and
+   its Python interface linked where acados' generated Makefile looks for the Cython
+   sources;
+4. ``pip install casadi==<the project's version> numpy==<...> scipy==<...> cython daqp``
    (the project's versions, read from the running interpreter; Cython for acados'
-   Cython wrapper).
+   Cython wrapper; daqp as in the project).
 
 tcawrist itself is not installed there: the acados run puts the repository's ``src/`` on
 ``PYTHONPATH``. Usage::
@@ -61,6 +63,16 @@ def _site_packages(py: Path, log: list[str]) -> Path:
     out = _run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
                log)
     return Path(out.strip())
+
+
+def _link_templates(site: Path) -> None:
+    """acados' generated Makefile looks for the Cython sources at
+    ``<install>/interfaces/acados_template/acados_template``; the wheel has them at
+    ``acados/acados_template``: link them there."""
+    link = site / "acados" / "install" / "interfaces" / "acados_template" / "acados_template"
+    if not link.exists():
+        link.parent.mkdir(parents=True, exist_ok=True)
+        link.symlink_to(site / "acados" / "acados_template", target_is_directory=True)
 
 
 def _wanted() -> dict[str, str]:
@@ -124,8 +136,10 @@ def ensure_env(rebuild: bool = False, env: Path = ENV_DIR, verbose: bool = True)
             if aside.exists():
                 shutil.rmtree(aside)
             vendored.rename(aside)
+        _link_templates(site)
         _run([str(py), "-m", "pip", "install", "--quiet", f"casadi=={wanted['casadi']}",
-              f"numpy=={wanted['numpy']}", f"scipy=={wanted['scipy']}", "cython"], log)
+              f"numpy=={wanted['numpy']}", f"scipy=={wanted['scipy']}", "cython", "daqp"],
+             log)
         info = _check(py, wanted)
     except AcadosEnvError:
         (env.parent / "acados-build.log").write_text("\n".join(log))

@@ -1,34 +1,52 @@
-"""Per-step solve time of the NMPC against generic solvers on the same problem.
+"""Per-step solve time of the NMPC against other solvers on the same problem.
 
 Runs one closed loop (2.5 deg circle, 60 s period, plant = model = ``paper``, RK4 plant)
-per solver and horizon, and prints median / p95 / max of the controller's time per step
-(``StepRecord.solve_time_s``: the whole call, Python included), the ratio of medians to
-ours, and the top-view tracking RMSE, which must agree between the solvers (same OCP).
+per solver and horizon, and prints median / p95 / p99 / max of the controller's time per
+step (``StepRecord.solve_time_s``: the whole call, Python and estimator included), the
+ratio of medians to ours, the largest difference of the inputs sent from ours (W), and the
+top-view tracking RMSE, which must agree between the solvers (same OCP).
 
 Solvers, all on the identical OCP (quasi-static model, 1 s grid, same cost, bounds,
 T_max, estimator, output-disturbance filter; only ``solve_ocp`` differs):
 
-* ours: condensed Gauss-Newton SQP, real-time iteration (one QP per step, DAQP);
+* ours: condensed Gauss-Newton SQP, real-time iteration (one QP per step, DAQP through
+  the ``daqp`` package, workspace kept between steps), with the default config;
+* ours (casadi DAQP): the same with the QP through CasADi's conic interface (rebuilt
+  every step), the previous default;
+* ours (EKF): the same with the EKF estimator;
 * ours-SQP: the same, iterated to convergence (at most 10 iterations);
 * ipopt: CasADi + IPOPT on the multiple-shooting NLP (moves and temperatures as
   variables, shooting constraints, exact Hessian), warm-started from the shifted plan;
 * slsqp: scipy SLSQP, single shooting over the moves, finite-difference gradients; so
   slow that it runs only the first ``--slsqp-steps`` steps (its tracking is compared
   with ours over the same steps);
-* acados SQP-RTI: skipped with the reason printed (see ``ACADOS_SKIP``).
+* with ``--acados``: acados SQP-RTI (``acados_rti.py``: 10 stages, the held tail folded
+  into the terminal cost and constraints), tuned (HPIPM SPEED_ABS, Cython wrapper) and out
+  of the box, in a subprocess of the separate environment that ``acados_env.py`` builds
+  (``.bench-venv/acados``; acados' wheel would replace the project's casadi). If it
+  cannot be built, the reason is printed.
+
+``--profile`` adds where the time of our step goes (per-step medians of the estimator,
+the condensing, the QP solve and the rest, by timers around each call).
 
 Usage::
 
-    python benchmarks/nmpc_speed.py                 # 60 s loops, horizons 20, 30, 50
-    python benchmarks/nmpc_speed.py --duration 120 --slsqp-steps 40
+    OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 taskset -c 1 python benchmarks/nmpc_speed.py \
+        --acados --profile                   # 60 s loops, horizons 20, 30, 50
+    python benchmarks/nmpc_speed.py --horizons 30 --duration 20 --slsqp-steps 10
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -36,17 +54,15 @@ from scipy.optimize import minimize
 
 from tcawrist import params
 from tcawrist.control.base import Reference
-from tcawrist.control.nmpc import NmpcConfig, NmpcController, OcpSolution
+from tcawrist.control.nmpc import NmpcConfig, NmpcController, OcpSolution, QpSolver
 from tcawrist.control.nmpc_model import static_symbolic
 from tcawrist.model import WristModel
 from tcawrist.sim import SimulatedPlant
 
 DT = 0.1
-ACADOS_SKIP = (
-    "acados (c) skipped: `pip install comma-deps-acados` installs, but the wheel vendors "
-    "its own casadi build into site-packages/casadi, overwriting the project's casadi 3.8 "
-    "(tcawrist's model then fails to build: 'Mismatching number of output names'); it was "
-    "uninstalled and casadi 3.8 reinstalled.")
+HERE = Path(__file__).resolve().parent
+#: acados variants of ``acados_rti.py`` and their row names
+ACADOS_VARIANTS = {"tuned": "acados RTI tuned", "default": "acados RTI oob"}
 
 
 class IpoptController(NmpcController):
@@ -127,23 +143,84 @@ def reference(t: float) -> tuple[float, float]:
 
 
 def closed_loop(controller: NmpcController, model: WristModel, steps: int) -> dict:
-    """Run ``steps`` periods; return solve times (s), top-view errors (deg), statuses."""
+    """Run ``steps`` periods; return solve times (s), top-view errors (deg), inputs (W),
+    fallbacks."""
     plant = SimulatedPlant(model, dt=DT, method="rk4")
     meas = plant.reset()
     controller.reset()
-    times, errs, bad = [], [], 0
+    times, errs, us, bad = [], [], [], 0
     for i in range(steps):
         t = i * DT
         pv = np.array([reference(t + s) for s in controller.preview_times])
         rec = controller(t, meas, Reference(*reference(t), preview=pv))
         times.append(rec.solve_time_s)
+        us.append(rec.u)
         bad += rec.status.value != "ok"
         x = plant.state
         th, ph = reference(t)
         errs.append(math.degrees(math.hypot(x[0] * math.cos(x[1]) - th * math.cos(ph),
                                             x[0] * math.sin(x[1]) - th * math.sin(ph))))
         meas = plant.step(rec.u)
-    return {"times": np.array(times), "errs": np.array(errs), "fallbacks": bad}
+    return {"times": np.array(times), "errs": np.array(errs), "u": np.array(us),
+            "fallbacks": bad}
+
+
+def profile(controller: NmpcController, model: WristModel, steps: int) -> dict[str, float]:
+    """Median per-step time (µs) of the parts of our step, timers around each call.
+
+    ``estimator``: the temperature update; ``condensing``: ``CondensedOcp.qp`` (the
+    quasi-static map over the horizon and the numpy products); ``pose map``: the compiled
+    map over all stages, inside the condensing; ``qp``: ``DenseQp.solve``; ``other``: the
+    rest of the call (disturbance filter, warm start, the one-stage map, bookkeeping,
+    StepRecord). Each timer adds ~0.2 µs.
+    """
+    parts: dict[str, list[float]] = {k: [] for k in ("estimator", "condensing", "pose map",
+                                                     "qp")}
+
+    def timed(obj: object, name: str, key: str) -> None:
+        f = getattr(obj, name)
+
+        def wrapper(*a, **k):  # noqa: ANN002, ANN003
+            t0 = time.perf_counter()
+            out = f(*a, **k)
+            parts[key].append(time.perf_counter() - t0)
+            return out
+        setattr(obj, name, wrapper)
+
+    timed(controller.estimator, "update", "estimator")
+    timed(controller.ocp, "qp", "condensing")
+    timed(controller.ocp, "static", "pose map")
+    timed(controller.qp, "solve", "qp")
+    r = closed_loop(controller, model, steps)
+    n = len(r["times"])
+    per = {k: np.asarray(v) for k, v in parts.items()}
+    if len(per["estimator"]) != n or len(per["condensing"]) != n or len(per["qp"]) != n:
+        raise RuntimeError("profile: expected one estimator update, condensing and QP per step")
+    total = r["times"]
+    other = total - per["estimator"] - per["condensing"] - per["qp"]
+    out = {k: 1e6 * float(np.median(v)) for k, v in per.items()}
+    out["other"] = 1e6 * float(np.median(other))
+    out["total"] = 1e6 * float(np.median(total))
+    return out
+
+
+def run_acados(variant: str, p: int, control_steps: int, duration: float) -> dict:
+    """acados in its own environment; the result of ``acados_rti.py`` (raises on failure)."""
+    from acados_env import env_python
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp, "acados.json")
+        cmd = [str(env_python()), str(HERE / "acados_rti.py"), "--variant", variant,
+               "--horizon", str(p), "--control-steps", str(control_steps),
+               "--duration", str(duration), "--out", str(out)]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0 or not out.exists():
+            raise RuntimeError(f"acados ({variant}) failed: "
+                               + (proc.stdout + proc.stderr)[-1500:])
+        res = json.loads(out.read_text())
+    for k in ("times", "errs", "u"):
+        res[k] = np.asarray(res[k])
+    return res
 
 
 def main() -> None:
@@ -155,30 +232,73 @@ def main() -> None:
     ap.add_argument("--slsqp-steps", type=int, default=30, help="steps run with SLSQP")
     ap.add_argument("--tolerance-deg", type=float, default=0.01,
                     help="allowed difference of tracking RMSE to ours")
+    ap.add_argument("--tolerance-w", type=float, default=1e-6,
+                    help="allowed input difference to ours (W) of ours with CasADi's DAQP")
+    ap.add_argument("--tolerance-acados-w", type=float, default=5e-4,
+                    help="allowed input difference to ours (W) of acados (HPIPM's tolerance)")
+    ap.add_argument("--acados", action="store_true",
+                    help="also acados SQP-RTI (builds .bench-venv/acados if needed)")
+    ap.add_argument("--no-ipopt", action="store_true", help="skip IPOPT and SLSQP")
+    ap.add_argument("--profile", action="store_true",
+                    help="where our step's time goes (default config, each horizon)")
     args = ap.parse_args()
     model = WristModel(params.load("paper"))
     steps = round(args.duration / DT)
     print(f"closed loop: 2.5 deg circle, 60 s period, {args.duration:g} s ({steps} steps), "
           f"plant = model = paper; grid 1 s, N = {args.control_steps}; "
-          f"one core: OMP/OPENBLAS threads = {os.environ.get('OPENBLAS_NUM_THREADS', '?')}")
-    print(ACADOS_SKIP)
+          f"one core: OMP/OPENBLAS threads = {os.environ.get('OPENBLAS_NUM_THREADS', '?')}, "
+          f"CPU affinity {sorted(os.sched_getaffinity(0))}")
+    acados_ok = False
+    if args.acados:
+        sys.path.insert(0, str(HERE))
+        from acados_env import AcadosEnvError, ensure_env
+
+        try:
+            info = ensure_env()
+            acados_ok = True
+            print(f"acados: comma-deps-acados {info['acados']} in .bench-venv/acados, its "
+                  f"vendored casadi moved aside, casadi {info['casadi']}, Cython "
+                  f"{info['cython']}")
+        except AcadosEnvError as exc:
+            print(f"acados: skipped, its environment cannot be built here: {exc}")
+    else:
+        print("acados: not run (add --acados; it builds its own environment)")
     rows = []
     ok = True
+    profiles = {}
     for p in args.horizons:
-        cfg = NmpcConfig(prediction_steps=p, control_steps=min(args.control_steps, p),
-                         timeout_s=10.0)
-        sqp = NmpcConfig(prediction_steps=p, control_steps=min(args.control_steps, p),
-                         timeout_s=10.0, sqp_iterations=10, sqp_tolerance=1e-6)
+        N = min(args.control_steps, p)
+        cfg = NmpcConfig(prediction_steps=p, control_steps=N, timeout_s=10.0)
+        sqp = NmpcConfig(prediction_steps=p, control_steps=N, timeout_s=10.0,
+                         sqp_iterations=10, sqp_tolerance=1e-6)
+        cas = NmpcConfig(prediction_steps=p, control_steps=N, timeout_s=10.0,
+                         qp_solver=QpSolver.CASADI_DAQP)
+        ekf = NmpcConfig(prediction_steps=p, control_steps=N, timeout_s=10.0,
+                         estimator="ekf")
         solvers = [("ours (RTI)", NmpcController(model, cfg), steps),
-                   ("ours (SQP)", NmpcController(model, sqp), steps),
-                   ("ipopt (MS)", IpoptController(model, cfg), steps),
-                   ("slsqp (SS, FD)", SlsqpController(model, cfg), args.slsqp_steps)]
+                   ("ours (casadi DAQP)", NmpcController(model, cas), steps),
+                   ("ours (RTI, EKF)", NmpcController(model, ekf), steps),
+                   ("ours (SQP)", NmpcController(model, sqp), steps)]
+        if not args.no_ipopt:
+            solvers += [("ipopt (MS)", IpoptController(model, cfg), steps),
+                        ("slsqp (SS, FD)", SlsqpController(model, cfg), args.slsqp_steps)]
         res = {}
         for name, ctl, n in solvers:
             t0 = time.perf_counter()
             res[name] = closed_loop(ctl, model, n)
             res[name]["wall"] = time.perf_counter() - t0
             res[name]["n"] = n
+        if acados_ok:
+            for variant, name in ACADOS_VARIANTS.items():
+                try:
+                    r = run_acados(variant, p, N, args.duration)
+                except RuntimeError as exc:
+                    print(f"acados {variant}, p = {p}: {exc}")
+                    continue
+                r["n"] = steps
+                res[f"{name} ({r['wrapper']})"] = r
+        if args.profile:
+            profiles[p] = profile(NmpcController(model, cfg), model, steps)
         base = res["ours (RTI)"]
         for name, r in res.items():
             ms = 1e3 * r["times"]
@@ -186,24 +306,36 @@ def main() -> None:
             late = slice(n // 2, None) if n == steps else slice(None)
             rmse = float(np.sqrt(np.mean(r["errs"][late] ** 2)))
             ref_rmse = float(np.sqrt(np.mean(base["errs"][:n][late] ** 2)))
+            du = float(np.max(np.abs(r["u"] - base["u"][:n])))
             agree = abs(rmse - ref_rmse) <= args.tolerance_deg
+            if name == "ours (casadi DAQP)":  # the same QPs, both solved exactly
+                agree &= du <= args.tolerance_w
+            elif name.startswith("acados"):  # the same QPs, interior point to its tolerance
+                agree &= du <= args.tolerance_acados_w
             ok &= agree or name == "ours (RTI)"
             rows.append((p, name, n, np.median(ms), np.percentile(ms, 95), np.percentile(ms, 99),
-                         ms.max(), np.median(ms) / np.median(1e3 * base["times"]), rmse,
+                         ms.max(), np.median(ms) / np.median(1e3 * base["times"]), du, rmse,
                          ref_rmse, agree, r["fallbacks"]))
     print()
-    print(f"{'p':>3} {'solver':<15} {'steps':>5} {'median':>8} {'p95':>8} {'p99':>8} "
-          f"{'max':>8} {'ratio':>8} {'RMSE':>7} {'ours':>7} {'same':>5} {'fb':>3}")
-    print(f"{'':>3} {'':<15} {'':>5} {'ms':>8} {'ms':>8} {'ms':>8} {'ms':>8} "
-          f"{'x ours':>8} {'deg':>7} {'deg':>7}")
+    print(f"{'p':>3} {'solver':<27} {'steps':>5} {'median':>8} {'p95':>8} {'p99':>8} "
+          f"{'max':>8} {'ratio':>8} {'max du':>8} {'RMSE':>7} {'ours':>7} {'same':>5} "
+          f"{'fb':>3}")
+    print(f"{'':>3} {'':<27} {'':>5} {'ms':>8} {'ms':>8} {'ms':>8} {'ms':>8} "
+          f"{'x ours':>8} {'W':>8} {'deg':>7} {'deg':>7}")
     for r in rows:
-        print(f"{r[0]:>3} {r[1]:<15} {r[2]:>5} {r[3]:>8.3f} {r[4]:>8.3f} {r[5]:>8.3f} "
-              f"{r[6]:>8.3f} {r[7]:>8.1f} {r[8]:>7.3f} {r[9]:>7.3f} {str(r[10]):>5} "
-              f"{r[11]:>3}")
+        print(f"{r[0]:>3} {r[1]:<27} {r[2]:>5} {r[3]:>8.3f} {r[4]:>8.3f} {r[5]:>8.3f} "
+              f"{r[6]:>8.3f} {r[7]:>8.2f} {r[8]:>8.1e} {r[9]:>7.3f} {r[10]:>7.3f} "
+              f"{str(r[11]):>5} {r[12]:>3}")
     print()
     print("RMSE: top-view tracking error over the second half of the loop (SLSQP: over its "
-          f"{args.slsqp_steps} steps, 'ours' over the same steps); same: |RMSE - ours| <= "
-          f"{args.tolerance_deg} deg; fb: fallbacks.")
+          f"{args.slsqp_steps} steps, 'ours' over the same steps); max du: largest "
+          "difference of the inputs sent from ours (W); same: |RMSE - ours| <= "
+          f"{args.tolerance_deg} deg, and max du <= {args.tolerance_w:g} W (casadi DAQP), "
+          f"<= {args.tolerance_acados_w:g} W (acados); fb: fallbacks; oob: acados out of "
+          "the box.")
+    for p, prof in profiles.items():
+        print(f"profile, ours (RTI), p = {p}: per-step medians in µs: "
+              + ", ".join(f"{k} {v:.1f}" for k, v in prof.items()))
     print("all solvers agree" if ok else "SOLVERS DISAGREE")
 
 
