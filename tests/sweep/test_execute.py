@@ -66,7 +66,14 @@ def test_run_batch_records_errors_and_keeps_going() -> None:
     assert bad[0]["error"].startswith("TypeError: the runner returned a int")
 
 
-def test_pool_study_with_failures_and_a_dead_worker(tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def pool():  # noqa: ANN201
+    """Two local workers shared by the tests of this module."""
+    with LocalPool(2) as p:
+        yield p
+
+
+def test_pool_study_with_failures_and_a_dead_worker(pool: LocalPool, tmp_path: Path) -> None:
     study = _synthetic_study()
     n = len(study.cases)
     assert n == 30
@@ -76,7 +83,7 @@ def test_pool_study_with_failures_and_a_dead_worker(tmp_path: Path) -> None:
                             crash_when=tuple(victim.inputs.items()))
     out = tmp_path / "r.parquet"
     with ResultStore(out) as store:
-        res = run_study(study.cases, store, LocalPool(2), crash, batch_target_s=0.05)
+        res = run_study(study.cases, store, pool, crash, batch_target_s=0.05)
         store.compact([c.id for c in study.cases])
     assert (res.total, res.computed, res.skipped, res.interrupted) == (n, n, 0, False)
     t = pq.read_table(out)
@@ -98,16 +105,16 @@ def test_pool_study_with_failures_and_a_dead_worker(tmp_path: Path) -> None:
     assert res.batches < n + 8  # small cases were batched
 
 
-def test_pool_workers_run_one_blas_thread(tmp_path: Path) -> None:
+def test_pool_workers_run_one_blas_thread(pool: LocalPool, tmp_path: Path) -> None:
     study = expand(parse_spec("[grid]\nseed = [0, 1, 2, 3]\n"), synthetic_resolve)
     with ResultStore(tmp_path / "env.parquet") as store:
-        run_study(study.cases, store, LocalPool(2), worker_environment)
+        run_study(study.cases, store, pool, worker_environment)
         t = store.read()
     assert set(t.column("OMP_NUM_THREADS").to_pylist()) == {"1"}
     assert set(t.column("OPENBLAS_NUM_THREADS").to_pylist()) == {"1"}
 
 
-def test_resume_runs_only_missing_cases(tmp_path: Path) -> None:
+def test_resume_runs_only_missing_cases(pool: LocalPool, tmp_path: Path) -> None:
     study = _synthetic_study()
     out = tmp_path / "r.parquet"
     seen: list[int] = []
@@ -116,7 +123,7 @@ def test_resume_runs_only_missing_cases(tmp_path: Path) -> None:
         """An executor that stops the study (like Ctrl-C) after some batches."""
 
         def __init__(self) -> None:
-            self.inner = LocalPool(1)
+            self.inner = LocalPool(1)  # aborted by the interruption
             self.workers = 1
 
         def submit(self, runner, tasks):  # noqa: ANN001, ANN202
@@ -140,29 +147,29 @@ def test_resume_runs_only_missing_cases(tmp_path: Path) -> None:
         first = run_study(study.cases, store, Interrupting(), runner, batch_target_s=0.1)
     assert first.interrupted and 0 < first.computed < len(study.cases)
     with ResultStore(out) as store:
-        second = run_study(study.cases, store, LocalPool(2), runner)
+        second = run_study(study.cases, store, pool, runner)
         store.compact([c.id for c in study.cases])
     assert second.skipped == first.computed
     assert second.computed == len(study.cases) - first.computed
     t = pq.read_table(out)
     assert t.column("case_id").to_pylist() == [c.id for c in study.cases]
     with ResultStore(out) as store:
-        third = run_study(study.cases, store, LocalPool(1), runner)
+        third = run_study(study.cases, store, pool, runner)
     assert (third.computed, third.skipped) == (0, len(study.cases))
 
 
-def test_retry_failed_and_foreign_results(tmp_path: Path) -> None:
+def test_retry_failed_and_foreign_results(pool: LocalPool, tmp_path: Path) -> None:
     study = expand(parse_spec("[grid]\nseed = [0, 1, 2]\n"), synthetic_resolve)
     out = tmp_path / "r.parquet"
     with ResultStore(out) as store:
-        run_study(study.cases, store, LocalPool(1), SyntheticRunner(fail_when=(("seed", 2),)))
-        res = run_study(study.cases, store, LocalPool(1), SyntheticRunner(), retry_failed=True)
+        run_study(study.cases, store, pool, SyntheticRunner(fail_when=(("seed", 2),)))
+        res = run_study(study.cases, store, pool, SyntheticRunner(), retry_failed=True)
         assert res.computed == 1
         t = store.read([c.id for c in study.cases])
     assert t.column("error").to_pylist() == [None, None, None]
     other = expand(parse_spec("[grid]\nseed = [5]\n"), synthetic_resolve)
     with ResultStore(out) as store, pytest.raises(StudyMismatchError, match="another spec"):
-        run_study(other.cases, store, LocalPool(1), SyntheticRunner())
+        run_study(other.cases, store, pool, SyntheticRunner())
 
 
 SMALL = """
@@ -192,10 +199,10 @@ def ray_local():  # noqa: ANN201
     ray.shutdown()
 
 
-def _pool_vs_ray(study, tmp_path: Path) -> dict:  # noqa: ANN001
+def _pool_vs_ray(study, pool: LocalPool, tmp_path: Path) -> dict:  # noqa: ANN001
     n = len(study.cases)
     tables = {}
-    for name, make in (("pool", lambda: LocalPool(2)), ("ray", lambda: RayCluster())):
+    for name, make in (("pool", lambda: pool), ("ray", RayCluster)):
         out = tmp_path / f"{name}.parquet"
         with ResultStore(out) as store:
             res = run_study(study.cases, store, make())
@@ -211,11 +218,12 @@ def _pool_vs_ray(study, tmp_path: Path) -> dict:  # noqa: ANN001
 
 
 @pytest.mark.ray
-def test_pool_and_ray_give_identical_rows(ray_local, tmp_path: Path) -> None:  # noqa: ANN001
+def test_pool_and_ray_give_identical_rows(ray_local, pool: LocalPool,  # noqa: ANN001
+                                          tmp_path: Path) -> None:
     spec = parse_spec(SMALL)
     study = expand(spec)
     assert len(study.cases) == 4
-    rows = _pool_vs_ray(study, tmp_path)
+    rows = _pool_vs_ray(study, pool, tmp_path)
     assert ray_local.is_initialized()  # a cluster the study did not start stays up
     # the plants differ between samples and the controllers differ: so do the metrics
     assert len({r["topview_rmse_deg"] for r in rows.values()}) == 4
@@ -223,7 +231,7 @@ def test_pool_and_ray_give_identical_rows(ray_local, tmp_path: Path) -> None:  #
     syn = _synthetic_study()
     runner = SyntheticRunner(cost_s=0.005, fail_when=(("seed", 2),))
     rows = {}
-    for name, ex in (("pool", LocalPool(2)), ("ray", RayCluster())):
+    for name, ex in (("pool", pool), ("ray", RayCluster())):
         with ResultStore(tmp_path / f"syn_{name}.parquet") as store:
             run_study(syn.cases, store, ex, runner, batch_target_s=0.05)
             rows[name] = _deterministic(store.read([c.id for c in syn.cases]))
@@ -233,8 +241,8 @@ def test_pool_and_ray_give_identical_rows(ray_local, tmp_path: Path) -> None:  #
 
 @pytest.mark.ray
 @pytest.mark.slow
-def test_pool_and_ray_identical_on_a_larger_study(ray_local, spec_file: Path,  # noqa: ANN001
-                                                  tmp_path: Path) -> None:
+def test_pool_and_ray_identical_on_a_larger_study(ray_local, pool: LocalPool,  # noqa: ANN001
+                                                  spec_file: Path, tmp_path: Path) -> None:
     study = expand(load_spec(spec_file))
     assert len(study.cases) == 12
-    _pool_vs_ray(study, tmp_path)
+    _pool_vs_ray(study, pool, tmp_path)

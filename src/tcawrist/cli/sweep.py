@@ -157,7 +157,7 @@ def run(
 
         old = signal.signal(signal.SIGTERM, _sigterm)
         try:
-            with make_progress("cases") as bar:
+            with executor, make_progress("cases") as bar:
                 task = bar.add_task(f"sweep ({executor.workers} workers)", total=len(ids),
                                     completed=len(ids) - todo)
                 res = run_study(study.cases, store, executor, runner, retry_failed=retry_failed,

@@ -176,13 +176,22 @@ class LocalPool:
             raise ExecutorError(f"--jobs: must be >= 1, got {jobs}")
         self.workers = jobs
         self._pool: Any = None
-        self._env = _thread_env()
-        self._env.__enter__()
+        self._env: Any = None
+
+    def __enter__(self) -> LocalPool:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close(abort=exc[0] is not None)
 
     def _ensure(self) -> Any:
         if self._pool is None:
             import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor
+
+            if self._env is None:  # kept while the pool lives: workers spawn on demand
+                self._env = _thread_env()
+                self._env.__enter__()
 
             self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"),
                                              initializer=_pool_init)
@@ -287,6 +296,12 @@ class RayCluster:
             num_cpus=1, max_retries=0, runtime_env={"env_vars": dict(THREAD_ENV)})
         self._runner_refs: dict[int, Any] = {}
         self._inflight: set[Any] = set()
+
+    def __enter__(self) -> RayCluster:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close(abort=exc[0] is not None)
 
     def submit(self, runner: Any, tasks: list[tuple[str, Mapping[str, Any], Any]]) -> Any:
         """Start a batch as one Ray task (the runner is put in the object store once)."""
@@ -404,7 +419,8 @@ def run_study(cases: Sequence[Case], store: ResultStore, executor: Executor,
     store
         Where rows go; cases already there are skipped.
     executor
-        :class:`LocalPool`, :class:`RayCluster` or anything with their methods.
+        :class:`LocalPool`, :class:`RayCluster` or anything with their methods. It stays
+        open when the study completes (the caller closes it) and is aborted on Ctrl-C.
     runner
         ``runner(payload) -> metrics``; default
         :func:`~tcawrist.sweep.cases.run_scenario`.
@@ -490,7 +506,8 @@ def run_study(cases: Sequence[Case], store: ResultStore, executor: Executor,
         interrupted = True
     finally:
         store.flush()
-        executor.close(abort=interrupted or bool(inflight))
+        if interrupted or inflight:  # stop what still runs; a finished executor stays open
+            executor.close(abort=True)
     return StudyRun(total=len(cases), skipped=skipped, computed=computed, failed=failed,
                     elapsed_s=time.perf_counter() - t_start, interrupted=interrupted,
                     batches=batches)
