@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 
 import numpy as np
 import pytest
@@ -13,11 +12,12 @@ from typer.testing import CliRunner
 
 from tcawrist.cli.track import LoadError, parse_load, parse_options, register
 from tcawrist.control.base import Status, StepRecord
-from tcawrist.control.loop import STATUS_CODES, run_closed_loop, settled_rest_state
+from tcawrist.control.loop import STATUS_CODES, run_closed_loop
 from tcawrist.control.openloop import OpenLoopController
 from tcawrist.control.pid import PidController
 from tcawrist.control.references import Circle, make_reference
 from tcawrist.model import WristModel
+from tcawrist.model.statics import settled_rest_state
 from tcawrist.params import load
 from tcawrist.sim import SimulatedPlant, read_log
 
@@ -116,7 +116,8 @@ def test_open_loop_guarded_and_logs(model, paper_params, tmp_path):
     r = run_closed_loop(ctl, plant, Circle(), 60.0)
     assert r.status[0] is Status.OPEN_LOOP
     assert r.x[:, 4].max() <= 150.0 + 1e-6 and r.x[:, 4].max() > 149.0
-    assert r.u[-1, 0] < 7.2 and np.all(r.u_requested[:, 0] == 7.2)
+    assert r.u[-2, 0] < 7.2 and np.all(r.u_requested[:-1, 0] == 7.2)
+    assert np.all(r.u[-1] == 0.0)  # the final row: zero power from the end on
     path = r.save(tmp_path / "log.csv")
     back = read_log(path)
     assert np.allclose(back.theta, r.x[:, 0], atol=1e-9)
@@ -125,7 +126,9 @@ def test_open_loop_guarded_and_logs(model, paper_params, tmp_path):
     for col in ("ref_theta_deg", "meas_phi_deg", "P1_req_W", "T1_est_C", "status_code"):
         assert col in header
     assert STATUS_CODES[Status.OPEN_LOOP] == 3
-    png = r.top_view_plot(tmp_path / "top.png", title="open loop")
+    from tcawrist.viz.plots import plot_top_view_result
+
+    png = plot_top_view_result(r, tmp_path / "top.png", title="open loop")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(ValueError, match="differs from plant dt"):
         run_closed_loop(OpenLoopController(lambda t: [0, 0, 0], dt=0.2), plant, Circle(), 1.0)
@@ -183,10 +186,8 @@ def test_cli_warns_unreachable_and_validates(app, tmp_path, monkeypatch):
     assert bad.exit_code == 2 and "unknown option 'radius'" in bad.output
     bad = run.invoke(app, ["track", "--trajectory", "spiral", "--out", str(tmp_path)])
     assert bad.exit_code == 2 and "--trajectory" in bad.output
-    monkeypatch.setitem(sys.modules, "tcawrist.control.nmpc", None)  # import fails
-    bad = run.invoke(app, ["track", "--controller", "nmpc", "--duration", "0.5",
-                           "--out", str(tmp_path)])
-    assert bad.exit_code == 2 and "NMPC is not available" in bad.output
+    bad = run.invoke(app, ["track", "--controller", "lqr", "--out", str(tmp_path)])
+    assert bad.exit_code == 2 and "unknown 'lqr'" in bad.output
 
 
 def test_make_reference_used_by_loop_is_strict():

@@ -10,7 +10,7 @@ import pytest
 from tcawrist import params
 from tcawrist.control.base import Controller, Reference, Status
 from tcawrist.control.nmpc import NmpcConfig, NmpcController
-from tcawrist.control.nmpc_model import ThermalModel, static_function
+from tcawrist.control.nmpc_model import ThermalStep, static_function
 from tcawrist.model import WristModel
 from tcawrist.sim import SimulatedPlant
 
@@ -131,8 +131,14 @@ def test_injected_failure_falls_back_safely(model: WristModel) -> None:
     assert log1["status"][15] is Status.FALLBACK_SHIFTED
 
 
-def test_timeout_falls_back(model: WristModel) -> None:
+def test_timeout_falls_back_in_real_time_only(model: WristModel) -> None:
+    from tcawrist.interfaces import PlantSpec
+
+    sim = NmpcController(model, NmpcConfig(timeout_s=1e-9))
+    sim_log = run(sim, model, circle(2.5, 60.0), 0.5)
+    assert all(s is Status.OK for s in sim_log["status"])  # simulation: iteration cap only
     c = NmpcController(model, NmpcConfig(timeout_s=1e-9))
+    c.attach(PlantSpec(dt=0.1, max_power_W=model.params.max_power_W, realtime=True))
     log = run(c, model, circle(2.5, 60.0), 0.5)
     assert log["status"][0] is Status.FALLBACK_ZERO
     assert "timeout" in log["rec"][0].extra["error"]
@@ -245,7 +251,7 @@ def test_quasi_static_model_error(model: WristModel) -> None:
 
 
 def test_thermal_discretisation_is_exact(model: WristModel) -> None:
-    th = ThermalModel.from_model(model, 1.0)
+    th = ThermalStep.of(model.params, 1.0)
     plant = SimulatedPlant(model, dt=0.1, method="adaptive")
     plant.reset()
     T = np.full(3, 25.0)
@@ -272,8 +278,9 @@ def test_bad_preview_shape_is_rejected(model: WristModel) -> None:
 
 def test_runs_in_the_shared_closed_loop(model: WristModel) -> None:
     """Through ``control.loop.run_closed_loop`` (preview filled from preview_times)."""
-    loop = pytest.importorskip("tcawrist.control.loop")
-    refs = pytest.importorskip("tcawrist.control.references")
+    from tcawrist.control import loop
+    from tcawrist.control import references as refs
+
     ref = refs.Circle(radius_rad=math.radians(2.5), period_s=60.0, cycles=1)
     res = loop.run_closed_loop(NmpcController(model, CFG), SimulatedPlant(model, method="rk4"),
                                ref, 60.0)

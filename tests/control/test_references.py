@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from tcawrist.analysis.reach import reachable
 from tcawrist.control.references import (
     TRAJECTORIES,
     BandwidthCircle,
@@ -17,23 +18,22 @@ from tcawrist.control.references import (
     Sweep,
     from_top_view,
     make_reference,
-    reachable,
-    static_pose,
-    top_view,
 )
+from tcawrist.model.kinematics import top_view
+from tcawrist.model.statics import static_pose
 
 D = math.pi / 180
 
 
 def xy(ref, t):
-    return np.column_stack(top_view(*ref.at(t)))
+    return top_view(*ref.at(t))
 
 
 def test_circle_radius_constant_and_periodic():
     c = Circle()
     t = np.linspace(0, 120, 1201)
     th, ph = c.at(t)
-    assert np.allclose(np.hypot(*top_view(th, ph)), 3 * D, atol=1e-15)
+    assert np.allclose(np.hypot(*top_view(th, ph).T), 3 * D, atol=1e-15)
     assert c.duration == 60.0
     assert np.allclose(xy(c, t), xy(c, t + 60.0), atol=1e-12)
     assert np.isclose(float(c.at(15.0)[1]), math.pi / 2)  # a quarter lap: 90°
@@ -93,7 +93,7 @@ def test_sweep_and_bandwidth():
 
 def test_top_view_roundtrip():
     th, ph = np.array([0.0, 0.1, 0.2]), np.array([1.0, 6.0, 3.0])
-    t2, p2 = from_top_view(*top_view(th, ph))
+    t2, p2 = from_top_view(*top_view(th, ph).T)
     assert np.allclose(t2, th) and np.allclose(p2, [0.0, 6.0, 3.0])
 
 
@@ -123,7 +123,7 @@ def test_reachable_paper(paper_params):
     refs = {n: make_reference(n) for n in TRAJECTORIES}
     rep = reachable(paper_params, refs)
     assert rep.cap_temperature_C == (150.0, 150.0, 150.0)
-    assert len(rep.boundary) == 6  # a hexagon: the image of the temperature box
+    assert len(rep.boundary) == 48  # LP boundary in 48 directions
     assert math.degrees(rep.max_theta_rad) == pytest.approx(9.74, abs=0.05)
     by = {e.name: e for e in rep.entries}
     for name in ("circle", "square", "star"):
@@ -135,5 +135,5 @@ def test_reachable_paper(paper_params):
     assert "leaves the quasi-static reachable set" in rep.warnings()[0]
     # inradius of the hexagon: the set contains 8.3 deg in every direction, not 8.6 deg
     ang = np.linspace(0, 2 * np.pi, 73)
-    assert np.all(rep.contains(*top_view(np.full(73, 8.3 * D), ang)) > 0)
-    assert np.any(rep.contains(*top_view(np.full(73, 8.6 * D), ang)) < 0)
+    assert np.all(rep.contains(*top_view(np.full(73, 8.3 * D), ang).T) > 0)
+    assert np.any(rep.contains(*top_view(np.full(73, 8.6 * D), ang).T) < 0)

@@ -22,7 +22,9 @@ def calibrated() -> params.WristParams:
 
 
 def test_validation_errors_are_of_the_papers_size(calibrated: params.WristParams) -> None:
-    rows, runs = run_validation(calibrated)
+    from tcawrist.experiments.common import fitted_sine_peak
+
+    rows, runs = run_validation(calibrated, sine_peak_W=fitted_sine_peak())
     assert [r.name for r in rows] == ["EXP#1", "EXP#2", "EXP#3", "EXP#4"]
     for r in rows:
         # paper: theta RMSE 0.35-0.82 deg, 2.3-6.6 % of amplitude
@@ -72,7 +74,7 @@ def test_closed_loop_bandwidth_never_beats_physics() -> None:
 
 
 def test_tracking_case_respects_bounds(calibrated: params.WristParams) -> None:
-    res = run_case(calibrated, Case("pid", "circle", load_g=50.0), cycles=0.5)
+    res = run_case(calibrated, Case("pid", "circle", load_g=50.0), "calibrated", cycles=0.5)
     assert res.u.max() <= calibrated.max_power_W + 1e-9 and res.u.min() >= 0
     assert res.x[:, 4:].max() <= calibrated.supply.max_temperature_C + 1e-6
     m = res.metrics_from(res.meta["metrics_from_s"])  # after the 30 s lead-in
@@ -85,6 +87,6 @@ def test_reproduction_tasks_are_deterministic() -> None:
 
     task = Task("track", "nmpc-square-0g-still", {"preset": "calibrated",
                                                    "case": Case("nmpc", "square"),
-                                                   "cycles": 0.25})
+                                                   "cycles": 0.25, "family": "calibrated"})
     a, b = run_task(task), run_task(task)
     assert a["metrics"] == b["metrics"] and a["theta"] == b["theta"]

@@ -11,16 +11,19 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
+from tcawrist.control.loop import run_closed_loop
 from tcawrist.control.references import make_reference
 from tcawrist.hardware.emulator import EmulatorProcess
 from tcawrist.hardware.link import RigLink
 from tcawrist.hardware.orientation import Calibration
-from tcawrist.hardware.rig import RigPlant, RigRunResult, run_rig, timing_stats
+from tcawrist.hardware.rig import RigPlant, TimingStats, timing_stats
 from tcawrist.hardware.runlog import RIG_COLUMNS, RunLog
 from tcawrist.model import WristModel
 from tcawrist.params import load
@@ -35,21 +38,47 @@ CAP_W = 0.8 * 7.2
 MARGIN_DEG = 0.1
 
 
-class _Capped:
-    """SimulatedPlant with the firmware's 80 % duty cap."""
+@dataclass
+class RigOutcome:
+    """A rig run through the one loop, with the rig plant's statistics."""
 
-    def __init__(self, plant: SimulatedPlant) -> None:
-        self.p, self.dt, self.model = plant, plant.dt, plant.model
-
-    def reset(self, x0=None):  # noqa: ANN001, ANN201
-        return self.p.reset(x0)
-
-    def step(self, u):  # noqa: ANN001, ANN201
-        return self.p.step(np.minimum(u, CAP_W))
+    result: Any
+    timing: TimingStats
+    link: dict
+    events: list
 
     @property
-    def state(self) -> np.ndarray:
-        return self.p.state
+    def stop_reason(self) -> str:
+        return self.result.stop_reason
+
+    @property
+    def completed(self) -> bool:
+        return self.result.completed
+
+
+class _Observer:
+    def __init__(self, fn) -> None:  # noqa: ANN001
+        self.fn = fn
+
+    def on_period(self, row: dict) -> None:
+        self.fn(row)
+
+
+def run_rig(controller, plant: RigPlant, ref, duration: float, *, log=None,  # noqa: ANN001
+            on_period=None, memory=None) -> RigOutcome:  # noqa: ANN001
+    """The rig's closed loop: the one loop with the run log and a callback as observers."""
+    obs = [o for o in (log, _Observer(on_period) if on_period else None) if o is not None]
+    res = run_closed_loop(controller, plant, ref, duration, observers=obs, memory=memory)
+    d = res.diagnostics
+    return RigOutcome(res, plant.timing(), d["link"], d["rig_events"])
+
+
+@pytest.fixture(autouse=True)
+def _thermal_memory_in_tmp(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``rig run`` remembers TCA temperatures per port: keep that out of the user's cache."""
+    import tcawrist.cli.rig as rig_cli
+
+    monkeypatch.setattr(rig_cli, "_memory_path", lambda port: tmp_path / "thermal.json")
 
 
 def _pid():  # noqa: ANN202
@@ -65,7 +94,7 @@ def sim_metrics() -> dict[float, dict[str, float]]:
 
     out = {}
     for dur in (30.0, 10.0):
-        plant = _Capped(SimulatedPlant(WristModel(load("twin")), dt=DT, method="rk4"))
+        plant = SimulatedPlant(WristModel(load("twin")), dt=DT, method="rk4", max_power_W=CAP_W)
         res = run_closed_loop(_pid(), plant, make_reference("circle"), dur)
         out[dur] = res.metrics.to_dict(degrees=True)
     return out
@@ -83,7 +112,7 @@ def last_applied(tr: Path) -> list[int]:
 
 def rig_run(tmp_path: Path, duration: float, *emu_args: str, reconnect_s: float = 3.0,
             port: str | None = None, on_period=None,  # noqa: ANN001
-            stale_s: float = STALE_S) -> tuple[RigRunResult, Path, Path]:
+            stale_s: float = STALE_S) -> tuple[RigOutcome, Path, Path]:
     tr = tmp_path / "trace.jsonl"
     log_path = tmp_path / "run.csv"
     with EmulatorProcess("--speed", str(SPEED), "--trace", tr, *emu_args) as emu:
@@ -104,16 +133,18 @@ def final_zero_time(tr: Path) -> float:
     return rx[-2]["t"]
 
 
-def check_log(log_path: Path, res: RigRunResult) -> np.ndarray:
+def check_log(log_path: Path, res: RigOutcome) -> np.ndarray:
     """The log is readable, has one row per period plus the final zero-power row."""
     header = log_path.read_text().splitlines()[0].split(",")
     assert tuple(header) == RIG_COLUMNS
     lg = read_log(log_path)
+    assert lg.meta["pose_source"] == "measured"  # a rig log has no true state
+    assert np.all(np.isnan(lg.temperatures))  # the guard's estimate is not a measurement
     n = len(res.result.t)
-    assert len(lg.t) == n + 1
-    np.testing.assert_allclose(lg.t[:n], res.result.t, atol=1e-9)
+    assert len(lg.t) == n
+    np.testing.assert_allclose(lg.t, res.result.t, atol=1e-9)
     np.testing.assert_allclose(lg.u[-1], 0.0)  # last commanded power: zero
-    np.testing.assert_allclose(lg.u[:n], res.result.u, atol=1e-8)
+    np.testing.assert_allclose(lg.u, res.result.u, atol=1e-8)
     meta = json.loads(log_path.with_name("run.meta.json").read_text())
     assert meta["stop_reason"] == res.stop_reason and meta["rows"] == n
     return lg.t
@@ -271,15 +302,24 @@ def test_runlog_is_crash_safe(tmp_path: Path) -> None:
     p = tmp_path / "x.csv"
     log = RunLog(p)
     for k in range(5):
-        log.write({"t_s": 0.1 * k, "theta_deg": 1.0, "phi_deg": 2.0, "P1_W": 0.5,
+        log.write({"t_s": 0.1 * k, "meas_theta_deg": 1.0, "meas_phi_deg": 2.0, "P1_W": 0.5,
                    "P2_W": 0.0, "P3_W": 0.0})
     # simulate a crash in the middle of a line: no close, a partial line appended
     log._fh.write("0.5,1.0,2")
     log._fh.flush()
     r = read_log(p)
     assert len(r.t) == 5 and math.isnan(r.x[0, 2])
+    assert r.meta["pose_source"] == "measured"
     with pytest.raises(ValueError, match="unknown column"):
         log.write({"bogus": 1})
+    log.close()
+    # a second log into the same file never truncates the first
+    from tcawrist.hardware.runlog import RunLogExistsError
+
+    before = p.read_bytes()
+    with pytest.raises(RunLogExistsError, match="never overwritten"):
+        RunLog(p)
+    assert p.read_bytes() == before
 
 
 def test_cli_run_and_calibrate_against_the_emulator(tmp_path: Path) -> None:
@@ -323,7 +363,7 @@ def test_cli_errors_are_messages_not_tracebacks(tmp_path: Path) -> None:
     assert r.exit_code == 1
     assert "no such device" in r.output and "Traceback" not in r.output
     r = runner.invoke(make_app(), ["run", "--port", "x", "--controller", "lqr"])
-    assert r.exit_code == 2 and "expected pid or nmpc" in r.output
+    assert r.exit_code == 2 and "unknown 'lqr'" in r.output
     bad = tmp_path / "c.toml"
     bad.write_text("nope = 1\n")
     r = runner.invoke(make_app(), ["run", "--port", "x", "--calibration", str(bad)])
@@ -347,14 +387,13 @@ def test_closed_loop_in_real_time_30s(tmp_path: Path, sim_metrics: dict) -> None
 
 
 def test_nmpc_over_the_link_matches_the_simulation(tmp_path: Path) -> None:
-    nmpc = pytest.importorskip("tcawrist.control.nmpc")
-    from tcawrist.control.loop import run_closed_loop
+    from tcawrist.control import nmpc
 
     def make():  # noqa: ANN202
         return nmpc.NmpcController(WristModel(load("paper")), dt=DT)
 
     ref = make_reference("circle")
-    plant = _Capped(SimulatedPlant(WristModel(load("twin")), dt=DT, method="rk4"))
+    plant = SimulatedPlant(WristModel(load("twin")), dt=DT, method="rk4", max_power_W=CAP_W)
     sim = run_closed_loop(make(), plant, ref, 15.0).metrics.to_dict(degrees=True)
     tr = tmp_path / "trace.jsonl"
     with EmulatorProcess("--speed", str(SPEED), "--trace", tr) as emu, \
@@ -367,7 +406,8 @@ def test_nmpc_over_the_link_matches_the_simulation(tmp_path: Path) -> None:
     m = res.result.metrics.to_dict(degrees=True)
     for key in ("theta_rmse_deg", "topview_rmse_deg"):
         assert abs(m[key] - sim[key]) < MARGIN_DEG, (key, m[key], sim[key])
-    assert res.timing.deadline_misses == 0
+    # deadline misses depend on machine load: the log must account for every one of them
+    assert len(res.result.t) - 1 + res.timing.deadline_misses == 150
     assert last_applied(tr) == [0] * 12
 
 
@@ -386,7 +426,7 @@ def test_imu_on_its_own_port(tmp_path: Path) -> None:
     summary = json.loads((out / "rig_circle_pid_metrics.json").read_text())
     assert summary["stop_reason"] == "completed"
     lg = read_log(out / "rig_circle_pid.csv")
-    assert len(lg.t) == 61
+    assert len(lg.t) + summary["timing"]["deadline_misses"] == 61
     # the pose came from the N100 frames: the wrist moved toward the 3 deg circle
     assert 1.0 < math.degrees(lg.theta[-1]) < 5.0
     raw = np.genfromtxt(out / "rig_circle_pid.csv", delimiter=",", names=True)

@@ -10,7 +10,7 @@ import pytest
 
 from tcawrist.model import WristModel
 from tcawrist.sim import ImuModel, SimulatedPlant, read_log, simulate
-from tcawrist.sim.experiments import OpenLoopInput
+from tcawrist.sim.inputs import OpenLoopInput
 from tcawrist.sim.result import LogError, SimResult
 
 SINE = OpenLoopInput("sine", (1, 2), 3.0, 1 / 60)
@@ -63,7 +63,7 @@ def test_imu_model_seeded_and_bounded(model: WristModel) -> None:
     for _ in range(2):
         plant = SimulatedPlant(model, method="rk4", imu=imu, seed=7)
         plant.reset()
-        runs.append([plant.step(np.array([3.0, 0, 0])) for _ in range(40)])
+        runs.append([tuple(plant.step(np.array([3.0, 0, 0]))) for _ in range(40)])
     assert runs[0] == runs[1]  # same seed, same readings
     plant = SimulatedPlant(model, method="rk4", imu=imu, seed=7)
     plant.reset()

@@ -11,7 +11,8 @@ from PIL import Image
 from tcawrist.params import load
 from tcawrist.sim import SimResult, read_log
 from tcawrist.viz.animate import animate_log, frame_indices
-from tcawrist.viz.plots import break_wraps, plot_result, result_figure, top_view
+from tcawrist.viz.plots import break_wraps, plot_result, result_figure
+from tcawrist.viz.plots import plot_top_view as top_view
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 PARAMS = load("paper")

@@ -24,7 +24,14 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy.optimize import linprog
 
-from tcawrist.model import kinematics as kin
+from tcawrist.analysis.reach import (
+    heat_force_matrix,
+    max_temperature_rise,
+    reach,
+    reach_boundary,
+    required_heat_force,
+)
+from tcawrist.model.thermal import ThermalStep
 from tcawrist.model.wrist import WristModel
 from tcawrist.params import WristParams
 
@@ -42,98 +49,13 @@ __all__ = [
     "static_power",
 ]
 
-_U = np.stack([np.cos(kin.TCA_ANGLES_RAD), np.sin(kin.TCA_ANGLES_RAD)])  # (2, 3)
-
-
-def heat_force_matrix(params: WristParams) -> np.ndarray:
-    """``B`` with ``Q_heat = B dT`` in tilt coordinates (N·m per K), shape (2, 3)."""
-    c = np.asarray(params.effective_tca()["c"])
-    return 2 * params.geometry.plate_radius_m * _U * c
-
-
-def _max_rise(params: WristParams) -> np.ndarray:
-    """Per-TCA admissible temperature rise: min(T_max, steady state at P_max) - T_amb."""
-    lam = np.asarray(params.effective_tca()["lam"])
-    by_temp = params.supply.max_temperature_C - params.environment.ambient_C
-    return np.minimum(by_temp, params.max_power_W / lam)
-
-
-def required_heat_force(model: WristModel, tilt: np.ndarray, dtilt: np.ndarray | None = None,
-                        ddtilt: np.ndarray | None = None) -> np.ndarray:
-    """Heat force (tilt coordinates) that makes the model follow a tilt trajectory.
-
-    Parameters
-    ----------
-    model
-        The (derived) model.
-    tilt, dtilt, ddtilt
-        Tilt coordinates and their first two derivatives, shape (n, 2); velocities and
-        accelerations default to zero (static equilibrium).
-
-    Returns
-    -------
-    ndarray
-        ``Q_req``, shape (n, 2).
-    """
-    tilt = np.atleast_2d(np.asarray(tilt, float))
-    n = tilt.shape[0]
-    dtilt = np.zeros((n, 2)) if dtilt is None else np.atleast_2d(dtilt)
-    ddtilt = np.zeros((n, 2)) if ddtilt is None else np.atleast_2d(ddtilt)
-    Ta = model.params.environment.ambient_C
-    out = np.empty((n, 2))
-    for k in range(n):
-        xi = np.array([*tilt[k], *dtilt[k], Ta, Ta, Ta])
-        qdd0 = model.dynamics_internal(xi, np.zeros(3))[2:4]
-        out[k] = model.mass_matrix_tilt(*tilt[k]) @ (ddtilt[k] - qdd0)
-    return out
-
-
-def _static_feasible(B: np.ndarray, q: np.ndarray, dmax: np.ndarray) -> bool:
-    res = linprog(np.zeros(3), A_eq=B, b_eq=q, bounds=list(zip(np.zeros(3), dmax, strict=True)),
-                  method="highs")
-    return res.status == 0
-
-
-def reach_boundary(model: WristModel, phi: np.ndarray, tol_deg: float = 0.01) -> np.ndarray:
-    """Largest statically reachable bending angle (rad) in each direction ``phi``."""
-    p = model.params
-    B, dmax = heat_force_matrix(p), _max_rise(p)
-    out = []
-    for ph in np.atleast_1d(phi):
-        u = np.array([math.cos(ph), math.sin(ph)])
-        lo, hi = 0.0, math.sin(math.radians(89) / 2)
-        while 2 * (math.asin(hi) - math.asin(lo)) > math.radians(tol_deg):
-            mid = 0.5 * (lo + hi)
-            q = required_heat_force(model, mid * u[None, :])[0]
-            lo, hi = (mid, hi) if _static_feasible(B, q, dmax) else (lo, mid)
-        out.append(2 * math.asin(lo))
-    return np.asarray(out)
-
-
-@dataclass(frozen=True)
-class Reach:
-    """Static reach: the largest bend in the best direction and in every direction."""
-
-    max_theta_rad: float  #: best direction (towards a TCA or between two)
-    full_circle_theta_rad: float  #: reachable in every direction
-    phi_grid_rad: tuple[float, ...]
-    boundary_rad: tuple[float, ...]
-
-
-def reach(model: WristModel, n_phi: int = 25) -> Reach:
-    """Static reach over one 120° sector (the mechanism's symmetry covers the rest)."""
-    phi = math.pi / 2 + np.linspace(0, 2 * math.pi / 3, n_phi)
-    b = reach_boundary(model, phi)
-    return Reach(float(b.max()), float(b.min()), tuple(phi), tuple(b))
-
-
 def static_power(params: WristParams, theta: float, phi: float = math.pi / 2) -> float:
     """Total steady power (W) to hold the pose ``(theta, phi)`` with the least heat."""
     model = WristModel(params)
     tilt = math.sin(theta / 2) * np.array([[math.cos(phi), math.sin(phi)]])
     q = required_heat_force(model, tilt)[0]
     lam = np.asarray(params.effective_tca()["lam"])
-    B, dmax = heat_force_matrix(params), _max_rise(params)
+    B, dmax = heat_force_matrix(params), max_temperature_rise(params)
     res = linprog(lam, A_eq=B, b_eq=q, bounds=list(zip(np.zeros(3), dmax, strict=True)),
                   method="highs")
     return float(res.fun) if res.status == 0 else math.inf
@@ -142,16 +64,18 @@ def static_power(params: WristParams, theta: float, phi: float = math.pi / 2) ->
 def _power_rows(lam: np.ndarray, C: np.ndarray, h: float, K: int, nv: int) -> np.ndarray:
     """Rows giving the periodic ZOH power ``P_ik`` from temperature rises ``dT[i*K + k]``.
 
-    Exact for power held over steps of ``h``:
-    ``P_ik = lam_i (dT_{i,k+1} - a_i dT_{i,k}) / (1 - a_i)``, ``a_i = exp(-h lam_i / C_i)``.
+    Exact for power held over steps of ``h`` (:meth:`ThermalStep.power_for`):
+    ``P_ik = lam_i (dT_{i,k+1} - a_i dT_{i,k}) / (1 - a_i)``; each row holds its two
+    coefficients, the power of a unit rise now and next.
     """
-    a = np.exp(-h * lam / C)
+    step = ThermalStep(np.asarray(lam, float), np.asarray(C, float), 0.0, float(h))
+    g_next = step.power_for(np.zeros(3), np.ones(3))  # lam / (1 - a)
+    g_now = step.power_for(np.ones(3), np.zeros(3))  # -lam a / (1 - a)
     Pm = np.zeros((3 * K, nv))
     for i in range(3):
-        g = lam[i] / (1 - a[i])
         for k in range(K):
-            Pm[i * K + k, i * K + (k + 1) % K] += g
-            Pm[i * K + k, i * K + k] -= g * a[i]
+            Pm[i * K + k, i * K + (k + 1) % K] += g_next[i]
+            Pm[i * K + k, i * K + k] += g_now[i]
     return Pm
 
 
@@ -168,7 +92,7 @@ def circle_is_feasible(model: WristModel, theta: float, freq_Hz: float, K: int =
     p = model.params
     e = p.effective_tca()
     lam, C = np.asarray(e["lam"]), np.asarray(e["C_th"])
-    B, dmax = heat_force_matrix(p), _max_rise(p)
+    B, dmax = heat_force_matrix(p), max_temperature_rise(p)
     Pmax = p.max_power_W
     w = 2 * math.pi * freq_Hz
     h = 1.0 / freq_Hz / K
@@ -257,7 +181,7 @@ def audit(params: WristParams, circle_theta_deg: float = 15.0, claimed_range_deg
         thermal_time_constant_s=float(np.mean(np.asarray(params.effective_tca()["C_th"]) / lam)),
         max_power_W=params.max_power_W,
         max_temperature_C=params.supply.max_temperature_C,
-        max_rise_K=float(_max_rise(params).min()),
+        max_rise_K=float(max_temperature_rise(params).min()),
         reach_max_deg=math.degrees(r.max_theta_rad),
         reach_full_circle_deg=math.degrees(r.full_circle_theta_rad),
         hold_power_at_reach_W=static_power(
@@ -303,7 +227,7 @@ def circle_min_error(model: WristModel, theta: float, freq_Hz: float, K: int = 1
     p = model.params
     e = p.effective_tca()
     lam, C = np.asarray(e["lam"]), np.asarray(e["C_th"])
-    B, dmax, Pmax = heat_force_matrix(p), _max_rise(p), p.max_power_W
+    B, dmax, Pmax = heat_force_matrix(p), max_temperature_rise(p), p.max_power_W
     w = 2 * math.pi * freq_Hz
     h = 1.0 / freq_Hz / K
     t = h * np.arange(K)

@@ -109,7 +109,7 @@ def simulate(
     """Run an open-loop experiment; write a log and a PNG plot of theta, phi, T and P."""
     import math
 
-    from tcawrist.sim.experiments import OpenLoopInput
+    from tcawrist.sim.inputs import OpenLoopInput
 
     if input not in ("sine", "step", "constant"):
         _fail(f"--input: expected sine, step or constant, got {input!r}")
@@ -140,7 +140,10 @@ def simulate(
     from tcawrist.viz.plots import plot_result
 
     model = WristModel(p, links=links, plate=links)
-    res = run(model, drive, dur, dt=dt, method=method, progress=dur / dt > 500)
+    from tcawrist.cli.progress import progress_callback
+
+    with progress_callback("simulating", enabled=dur / dt > 500) as cb:
+        res = run(model, drive, dur, dt=dt, method=method, on_progress=cb)
     out.mkdir(parents=True, exist_ok=True)
     log = res.save(out / f"simulate.{fmt}")
     fig = plot_result(res, out / "simulate.png", title=f"{p.name}: {drive.label()}",

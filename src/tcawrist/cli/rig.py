@@ -274,6 +274,9 @@ def make_app() -> typer.Typer:
             "--speed", help="Only against 'rig emulate --speed': its time scale.")] = 1.0,
         boot_wait: Annotated[float, typer.Option(
             "--boot-wait", help="Wait for the boot HELLO_REPLY (s).")] = 3.0,
+        thermal_memory: Annotated[Path | None, typer.Option(
+            "--thermal-memory", help="File where the guard remembers the TCA temperatures "
+            "between runs (default: one per port in the cache folder).")] = None,
     ) -> None:
         """Run a controller on the rig; write a crash-safe CSV log, metrics JSON and PNG."""
         import json
@@ -282,13 +285,18 @@ def make_app() -> typer.Typer:
         from rich.live import Live
 
         from tcawrist.cli.track import parse_options
+        from tcawrist.control.loop import LoopError, run_closed_loop
+        from tcawrist.control.safety import ThermalMemory, ThermalMemoryError
+        from tcawrist.experiments.scenario import ControllerKind, make_controller
         from tcawrist.hardware.link import N100Reader, RigError, RigLink
         from tcawrist.hardware.orientation import Calibration, CalibrationError
-        from tcawrist.hardware.rig import RigPlant, run_rig
-        from tcawrist.hardware.runlog import RunLog
+        from tcawrist.hardware.rig import RigPlant
+        from tcawrist.hardware.runlog import RunLog, RunLogExistsError
 
-        if controller not in ("pid", "nmpc"):
-            _fail(f"--controller: expected pid or nmpc, got {controller!r}")
+        try:
+            kind = ControllerKind.parse(controller)
+        except ValueError as exc:
+            _fail(f"--controller: {exc}")
         if not (math.isfinite(rate) and 0.5 <= rate <= 200):
             _fail(f"--rate: must be in 0.5..200 Hz, got {rate}")
         if duration is not None and not (math.isfinite(duration) and duration > 0):
@@ -315,22 +323,14 @@ def make_app() -> typer.Typer:
                           "taken as the straight pose")
             cal = Calibration()
 
-        from tcawrist.model import WristModel
-
-        cmodel = WristModel(mp)
-        if controller == "nmpc":
-            try:
-                from tcawrist.control.nmpc import NmpcController
-            except ImportError as exc:
-                _fail(f"--controller nmpc: not available ({exc}); use --controller pid")
-            ctrl: Any = NmpcController(cmodel, dt=dt)
-        else:
-            from tcawrist.control.pid import PidController
-
-            ctrl = PidController(cmodel, dt=dt)
+        ctrl = make_controller(kind, mp, dt)
+        cmodel = ctrl.model
 
         out.mkdir(parents=True, exist_ok=True)
         stem = f"rig_{trajectory}_{controller}"
+        if (out / f"{stem}.csv").exists():
+            _fail(f"{out / (stem + '.csv')} exists: an earlier run's log is never overwritten; "
+                  f"choose another --out")
         imu = None
         code = 0
         try:
@@ -349,51 +349,81 @@ def make_app() -> typer.Typer:
                         "duration_s": dur, "model_params": mp.name, "firmware": fw,
                         "calibration": str(calibration) if calibration else None,
                         "time_scale": speed}
-                with RunLog(out / f"{stem}.csv", meta=meta) as log, \
+                memory = ThermalMemory(thermal_memory or _memory_path(port))
+                try:
+                    log_cm = RunLog(out / f"{stem}.csv", meta=meta)
+                except RunLogExistsError as exc:
+                    _fail(str(exc))
+                with log_cm as log, \
                         Live(console=console, auto_refresh=False, transient=False) as live:
                     # refreshed from the loop, after the powers of the period went out (an
                     # auto-refresh thread would compete for the GIL at the period boundary)
-                    def status(row: dict[str, Any]) -> None:
-                        if int(round(row["t_s"] / dt)) % max(1, int(rate / 4)):
-                            return
-                        live.update(
-                            f"t {row['t_s']:7.1f}/{dur:g} s | θ {row['theta_deg']:6.2f}° "
-                            f"(ref {row['ref_theta_deg']:6.2f}°) φ {row['phi_deg']:6.1f}° "
-                            f"(ref {row['ref_phi_deg']:6.1f}°) | P "
-                            f"{row['P1_W']:.2f} {row['P2_W']:.2f} {row['P3_W']:.2f} W | T̂ max "
-                            f"{max(row['T1_C'], row['T2_C'], row['T3_C']):5.1f} °C | IMU age "
-                            f"{1e3 * row['imu_age_s']:4.0f} ms | faults 0x{int(row['faults']):02x}"
-                            f" | lost {int(row['frames_lost'])} | misses "
-                            f"{int(row['deadline_misses'])}", refresh=True)
-
-                    run_res = run_rig(ctrl, plant, ref, dur, log=log, on_period=status)
+                    status = _StatusLine(live, dt, dur, rate)
+                    try:
+                        res = run_closed_loop(ctrl, plant, ref, dur, observers=[log, status],
+                                              memory=memory, meta=meta)
+                    except (LoopError, ThermalMemoryError) as exc:
+                        _fail(str(exc), EXIT_FAULT)
                 console.print()
         except RigError as exc:
             _fail(str(exc), EXIT_FAULT)
         finally:
             if imu is not None:
                 imu.close()
-        res = run_res.result
-        summary = run_res.summary()
+        summary = res.summary()
+        summary.update(res.diagnostics)  # timing, link counters, rig events
         js = out / f"{stem}_metrics.json"
         js.write_text(json.dumps(summary, indent=2, default=str) + "\n")
-        png = res.top_view_plot(out / f"{stem}_top_view.png",
-                                title=f"rig: {trajectory}, {controller.upper()} at {rate:g} Hz "
-                                      f"({run_res.stop_reason})")
+        from tcawrist.viz.plots import plot_top_view_result
+
+        png = plot_top_view_result(res, out / f"{stem}_top_view.png",
+                                   title=f"rig: {trajectory}, {kind.value} at {rate:g} Hz "
+                                         f"({res.stop_reason})")
         d = res.metrics.to_dict(degrees=True)
-        tm = run_res.timing
+        tm = plant.timing()
         console.print(f"θ RMSE {d['theta_rmse_deg']:.3f}°, φ RMSE {d['phi_rmse_deg']:.3f}°, "
                       f"top view RMSE {d['topview_rmse_deg']:.3f}° (measured pose); period "
                       f"jitter p50 {1e3 * tm.p50_s:.2f} ms, p99 {1e3 * tm.p99_s:.2f} ms, "
                       f"{tm.deadline_misses} deadline misses")
         console.print(f"wrote {out / (stem + '.csv')}, {js} and {png}")
-        if not run_res.completed:
-            console.print(f"[red]run ended early[/]: {run_res.stop_reason}; zero power and "
+        if not res.completed:
+            console.print(f"[red]run ended early[/]: {res.stop_reason}; zero power and "
                           f"STOP were commanded")
-            code = EXIT_INTERRUPTED if run_res.stop_reason == "interrupted" else EXIT_FAULT
+            code = EXIT_INTERRUPTED if res.stop_reason == "interrupted" else EXIT_FAULT
         raise typer.Exit(code)
 
     return rig
+
+
+def _memory_path(port: str) -> Path:
+    """Where the guard remembers the TCA temperatures of the rig on ``port``."""
+    import re
+
+    from tcawrist.model.compiled import cache_dir
+
+    name = re.sub(r"[^A-Za-z0-9_.-]+", "_", port).strip("_") or "rig"
+    return cache_dir() / "rig-thermal" / f"{name}.json"
+
+
+class _StatusLine:
+    """Loop observer: the live status line of a rig run (about 4 times a second)."""
+
+    def __init__(self, live: Any, dt: float, duration: float, rate: float) -> None:
+        self.live, self.dt, self.duration = live, dt, duration
+        self.every = max(1, int(rate / 4))
+
+    def on_period(self, row: dict[str, Any]) -> None:
+        if int(round(row["t_s"] / self.dt)) % self.every:
+            return
+        self.live.update(
+            f"t {row['t_s']:7.1f}/{self.duration:g} s | θ {row['meas_theta_deg']:6.2f}° "
+            f"(ref {row['ref_theta_deg']:6.2f}°) φ {row['meas_phi_deg']:6.1f}° "
+            f"(ref {row['ref_phi_deg']:6.1f}°) | P "
+            f"{row['P1_W']:.2f} {row['P2_W']:.2f} {row['P3_W']:.2f} W | T̂ max "
+            f"{max(row['T1_est_C'], row['T2_est_C'], row['T3_est_C']):5.1f} °C | IMU age "
+            f"{1e3 * row['imu_age_s']:4.0f} ms | faults 0x{int(row['faults']):02x}"
+            f" | lost {int(row['frames_lost'])} | misses "
+            f"{int(row['deadline_misses'])}", refresh=True)
 
 
 def register(app: typer.Typer) -> None:

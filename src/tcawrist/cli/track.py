@@ -14,9 +14,6 @@ import typer
 
 __all__ = ["register", "parse_load", "parse_options", "LoadError"]
 
-CONTROLLERS = ("nmpc", "pid")
-#: Payload from which two TCAs are mounted per side, as in the paper's 150 g tests (kg).
-TWO_TCA_LOAD_KG = 0.15
 _LOAD = re.compile(r"^\s*([+-]?\d*\.?\d+(?:[eE][-+]?\d+)?)\s*(g|kg)\s*$")
 
 
@@ -81,7 +78,9 @@ def register(app: typer.Typer) -> None:
     def track(
         trajectory: Annotated[str, typer.Option(
             "--trajectory", help="circle, square, star, steps, sweep or bandwidth.")] = "circle",
-        controller: Annotated[str, typer.Option("--controller", help="nmpc or pid.")] = "pid",
+        controller: Annotated[str, typer.Option(
+            "--controller", help="pid-paper (alias pid), nmpc-paper (the paper's NMPC: "
+            "open-loop temperature) or nmpc-ekf (alias nmpc).")] = "pid",
         duration: Annotated[float | None, typer.Option(
             "--duration", help="Simulated time in s (default: the trajectory's duration).")
         ] = None,
@@ -116,7 +115,6 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Track a reference in closed loop; write a CSV log, metrics JSON and top-view PNG."""
         import json
-        import time
 
         from rich.console import Console
         from rich.table import Table
@@ -124,8 +122,6 @@ def register(app: typer.Typer) -> None:
         if trajectory not in ("circle", "square", "star", "steps", "sweep", "bandwidth"):
             _fail(f"--trajectory: expected circle, square, star, steps, sweep or bandwidth, "
                   f"got {trajectory!r}")
-        if controller not in CONTROLLERS:
-            _fail(f"--controller: expected nmpc or pid, got {controller!r}")
         if method not in ("adaptive", "rk4"):
             _fail(f"--method: expected adaptive or rk4, got {method!r}")
         if start not in ("settled", "straight"):
@@ -144,54 +140,39 @@ def register(app: typer.Typer) -> None:
         except ValueError as exc:
             _fail(str(exc))
 
-        from tcawrist.control.references import make_reference, reachable
+        from tcawrist.analysis.reach import reachable
+        from tcawrist.experiments.scenario import ControllerKind, Scenario, Start
+        from tcawrist.sim import ImuModel
 
         try:
-            ref = make_reference(trajectory, **opts)
+            kind = ControllerKind.parse(controller)
+        except ValueError as exc:
+            _fail(f"--controller: {exc}")
+        try:
+            scenario = Scenario(
+                model=_load_params(model, "--model"), plant=_load_params(plant, "--plant"),
+                controller=kind, trajectory=trajectory,
+                trajectory_options=tuple(opts.items()), load_kg=payload,
+                tcas_per_side=tcas_per_side, wind_factor=wind,
+                imu=ImuModel(noise_deg=imu_noise), lead_in_s=0.0, duration_s=duration,
+                seed=seed, method=method, start=Start(start))
+            ref = scenario.reference()
         except ValueError as exc:
             _fail(f"--option: {exc}")
-        dur = ref.duration if duration is None else duration
-
-        count = tcas_per_side or (2 if payload >= TWO_TCA_LOAD_KG - 1e-9 else 1)
-        mp = _load_params(model, "--model").replace(
-            mass={"payload_kg": payload}, tca={"count_per_side": count})
-        pp = _load_params(plant, "--plant").replace(
-            mass={"payload_kg": payload}, tca={"count_per_side": count},
-            environment={"wind_factor": wind})
+        mp, pp = scenario.model_params(), scenario.plant_params()
 
         console = Console()
-        reach = reachable(pp, {trajectory: ref})
+        reach = reachable(pp, {trajectory: ref.inner})
         for msg in reach.warnings():
             console.print(f"[bold yellow]warning[/]: plant '{pp.name}': {msg}")
 
-        from tcawrist.control.loop import run_closed_loop, settled_rest_state
-        from tcawrist.model import WristModel
-        from tcawrist.sim import ImuModel, SimulatedPlant
+        from tcawrist.cli.progress import progress_callback
 
-        cmodel = WristModel(mp)
-        pmodel = WristModel(pp)
-        sim = SimulatedPlant(pmodel, dt=0.1, method=method,
-                             imu=ImuModel(noise_deg=imu_noise), seed=seed)
-        x0 = settled_rest_state(pmodel) if start == "settled" else pmodel.rest_state()
-        if controller == "nmpc":
-            try:
-                from tcawrist.control.nmpc import NmpcController
-            except ImportError as exc:
-                _fail(f"--controller nmpc: the NMPC is not available in this installation "
-                      f"(cannot import tcawrist.control.nmpc.NmpcController: {exc}); use "
-                      f"--controller pid")
-            ctrl: Any = NmpcController(cmodel, dt=sim.dt)
-        else:
-            from tcawrist.control.pid import PidController
-
-            ctrl = PidController(cmodel, dt=sim.dt)
-
-        wall = time.perf_counter()
-        res = run_closed_loop(ctrl, sim, ref, dur, progress=True, x0=x0)
-        wall = time.perf_counter() - wall
-        res.meta.update({"trajectory": trajectory, "load_kg": payload, "wind_factor": wind,
-                         "tcas_per_side": count, "imu_noise_deg": imu_noise, "seed": seed,
-                         "method": method, "start": start,
+        with progress_callback("closed loop") as cb:
+            run = scenario.run(on_progress=cb)
+        res, wall = run.result, run.wall_s
+        x0 = res.x[0]
+        res.meta.update({"method": method, "start": start,
                          "start_theta_deg": math.degrees(x0[0]),
                          "start_phi_deg": math.degrees(x0[1])})
 
@@ -205,11 +186,12 @@ def register(app: typer.Typer) -> None:
             summary[f"metrics_from_{skip:g}s"] = res.metrics_from(skip).to_dict(degrees=True)
         js = out / f"{stem}_metrics.json"
         js.write_text(json.dumps(summary, indent=2, default=str) + "\n")
-        png = res.top_view_plot(
-            out / f"{stem}_top_view.png", boundary=reach.boundary,
-            title=f"{trajectory}, {controller.upper()}: plant {pp.name}, model {mp.name}, "
-                  f"load {1e3 * payload:g} g, wind x{wind:g}")
+        from tcawrist.viz.plots import plot_top_view_result
 
+        png = plot_top_view_result(
+            res, out / f"{stem}_top_view.png", boundary=reach.boundary,
+            title=f"{trajectory}, {kind.value}: plant {pp.name}, model {mp.name}, "
+                  f"load {1e3 * payload:g} g, wind x{wind:g}")
         windows = [("whole run", res.metrics)]
         if skip > 0:
             windows.append((f"t >= {skip:g} s", res.metrics_from(skip)))
@@ -225,6 +207,8 @@ def register(app: typer.Typer) -> None:
             table.add_row("top view", f"{d['topview_rmse_deg']:.3f}",
                           f"{d['topview_me_deg']:.3f}", "")
             console.print(table)
+        console.print(f"controller {kind.value} (estimator: {res.meta['estimator']}), model "
+                      f"{mp.name}, plant {pp.name}")
         console.print(f"P in [{summary['min_power_W']:.2f}, {summary['max_power_W']:.2f}] W, "
                       f"T max {summary['max_temperature_C']:.1f} °C (guard estimate "
                       f"{summary['max_temperature_estimate_C']:.1f} °C), "

@@ -20,21 +20,12 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from tcawrist.control.nmpc_model import (
-    BufferedFunction,
-    ThermalModel,
-    check_model,
-    static_function,
-)
-from tcawrist.model.lagrangian import constants
+from tcawrist.model.kinematics import top_view
+from tcawrist.model.statics import StaticSolver
+from tcawrist.model.thermal import ThermalStep
 from tcawrist.model.wrist import WristModel
 
 __all__ = ["TemperatureEstimator", "OpenLoopThermal", "ThermalEkf", "top_view"]
-
-
-def top_view(theta: float, phi: float) -> np.ndarray:
-    """Top-view point ``theta (cos phi, sin phi)`` (rad) of a pose (rad)."""
-    return np.array([theta * math.cos(phi), theta * math.sin(phi)])
 
 
 @runtime_checkable
@@ -79,7 +70,7 @@ class OpenLoopThermal:
 
     def __init__(self, model: WristModel, dt: float = 0.1) -> None:
         self.dt = float(dt)
-        self.thermal = ThermalModel.from_model(model, self.dt)
+        self.thermal = ThermalStep.of(model.params, self.dt)
         self.temperatures = np.full(3, self.thermal.ambient)
 
     def reset(self, temperatures: np.ndarray | None = None) -> None:
@@ -138,14 +129,10 @@ class ThermalEkf:
                  estimate_conductance: bool = True, estimate_offset: bool = True,
                  conductance_std: float = 0.3, conductance_rate_std: float = 0.002,
                  offset_std_deg: float = 3.0, offset_rate_std_deg: float = 0.002) -> None:
-        check_model(model)
         if not (process_std_K > 0 and measurement_std_deg > 0 and initial_std_K > 0):
             raise ValueError("ThermalEkf: noise levels must be > 0")
         self.dt = float(dt)
-        self.thermal = ThermalModel.from_model(model, self.dt)
-        k = constants(model.params)
-        self._lam = np.asarray(k["lam"], float)
-        self._cth = np.asarray(k["C_th"], float)
+        self.thermal = ThermalStep.of(model.params, self.dt)
         self.estimate_conductance, self.estimate_offset = estimate_conductance, estimate_offset
         self._n = 3 + int(estimate_conductance) + 2 * int(estimate_offset)
         self._is = 3 if estimate_conductance else None
@@ -161,8 +148,7 @@ class ThermalEkf:
         self._Q = np.diag(q) * self.dt
         self._P0 = np.diag(p0)
         self._R = np.eye(2) * math.radians(measurement_std_deg) ** 2
-        self._static = BufferedFunction(static_function(1))
-        self._p = np.asarray(model.p, float)
+        self._static = StaticSolver(model)
         self.innovation = np.zeros(2)
         self.reset()
 
@@ -193,24 +179,17 @@ class ThermalEkf:
 
     def predicted_top_view(self, temperatures: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Static top view (rad) of ``temperatures`` and its Jacobian (2 x 3)."""
-        _, z, dz = self._static(temperatures, self._p)
-        return z.ravel().copy(), dz.copy()
+        return self._static.top_view(temperatures)
 
     def _predict(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """State one period later and the process Jacobian."""
         s = self.conductance_scale
-        lam = self._lam * s
-        a = np.exp(-lam * self.dt / self._cth)
-        b = (1 - a) / lam
-        dT = x[:3] - self.thermal.ambient
         xn = x.copy()
-        xn[:3] = self.thermal.ambient + a * dT + b * u
+        xn[:3] = self.thermal.step(x[:3], u, s)
         F = np.eye(self._n)
-        F[:3, :3] = np.diag(a)
+        F[:3, :3] = np.diag(self.thermal.decay(s))
         if self._is is not None:
-            da = -(self._lam * self.dt / self._cth) * a  # d a / d s
-            db = -da / lam - (1 - a) / (lam * s)  # d b / d s
-            F[:3, self._is] = da * dT + db * u
+            F[:3, self._is] = self.thermal.scale_sensitivity(x[:3], u, s)
         return xn, F
 
     def update(self, u_sent: np.ndarray | None, measurement: tuple[float, float]

@@ -1,39 +1,74 @@
-"""The closed loop: measure -> reference -> controller -> thermal guard -> plant, per period.
+"""The closed loop — one for simulation, the emulator and the rig.
+
+Per period ``k``::
+
+    measurement y_k --> controller(t_k, y_k, r_k) --> u_req --> guard.filter --> plant.apply
+          ^                     ^                                                  |
+          |                     +---------- controller.applied(u_applied) <--------+
+          |                                 guard.advance(u_applied)   <-----------+
+          +-------------------------------- plant.advance() <----------------------+
 
 :func:`run_closed_loop` drives any :class:`~tcawrist.control.base.Controller` against any
-plant with ``reset``/``step``/``dt`` (simulated or hardware). A controller that raises
-does not stop the run: that period gets zero power, ``Status.FALLBACK_ZERO`` and an entry
-in :attr:`ClosedLoopResult.events`. Every request passes through a
-:class:`~tcawrist.control.safety.ThermalGuard`.
+plant of :mod:`tcawrist.interfaces` (simulated or hardware). The powers the plant reports
+as *applied* (after its own duty caps) are what the guard's thermal estimate and the
+controller's estimator advance with. Before the run the controller learns the plant's
+limits through ``controller.attach(spec)`` (when it has that method).
 
-The log has one row per control instant ``t_k = k dt`` (``k = 0..n``): the state and the
-measurement at ``t_k``, the reference at ``t_k`` and the powers applied from ``t_k`` on
-(the last row repeats the last powers, as in :class:`~tcawrist.sim.SimResult`).
+Failures:
+
+* a controller that raises, returns the wrong shape or non-finite values does not stop
+  the run: that period gets zero power on the bad channels, ``Status.FALLBACK_ZERO`` and
+  a :class:`LoopEvent`;
+* a plant that raises (a lost link, a stale IMU, a failed integration) or a Ctrl-C ends
+  the run: ``plant.stop()`` commands zero power at once where the plant has it, and the
+  result holds every period up to there with the reason in ``stop_reason``.
+
+Logging, a live status line and progress are observers (:class:`LoopObserver`): each
+gets one row per period (the log's columns, file units) right after the powers went out.
+
+The log has one row per control instant ``t_k = k dt``: the state and the measurement at
+``t_k``, the reference at ``t_k`` and the powers applied from ``t_k`` on; the final row is
+the measurement at the end, with zero power from there on and ``status_code = -1``.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from contextlib import nullcontext
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from tcawrist.control.base import Controller, Reference, Status, StepRecord
 from tcawrist.control.metrics import TrackingMetrics, tracking_metrics
-from tcawrist.control.references import Trajectory, top_view
-from tcawrist.control.safety import ThermalGuard
-from tcawrist.sim.result import SimResult, write_columns
+from tcawrist.control.safety import ThermalGuard, ThermalMemory
+from tcawrist.interfaces import Plant
+from tcawrist.sim.result import log_columns, write_columns
 
-__all__ = ["LoopEvent", "ClosedLoopResult", "run_closed_loop", "settled_rest_state",
-           "STATUS_CODES"]
+__all__ = ["LoopEvent", "EventKind", "ClosedLoopResult", "LoopObserver", "LoopError",
+           "run_closed_loop", "STATUS_CODES", "STOP_COMPLETED", "STOP_INTERRUPTED"]
 
-#: Integer code of each status in the log's ``status_code`` column.
+#: Integer code of each status in the log's ``status_code`` column (-1: the final row).
 STATUS_CODES: dict[Status, int] = {s: i for i, s in enumerate(Status)}
+STOP_COMPLETED = "completed"
+STOP_INTERRUPTED = "interrupted"
 _RAD2DEG = 180 / math.pi
+
+
+class LoopError(RuntimeError):
+    """The run could not start or ended before its first period."""
+
+
+class EventKind(StrEnum):
+    """What went wrong in a period (the loop went on)."""
+
+    CONTROLLER_EXCEPTION = "controller_exception"
+    INVALID_OUTPUT = "invalid_output"  #: not one power per channel: zero power
+    NONFINITE_OUTPUT = "nonfinite_output"  #: NaN/inf powers: 0 W on those channels
 
 
 @dataclass(frozen=True)
@@ -47,38 +82,49 @@ class LoopEvent:
     t
         Time (s).
     kind
-        ``"controller_exception"``, ``"invalid_output"`` (not 3 powers: zero power) or
-        ``"nonfinite_output"`` (NaN/inf powers: the guard sends 0 W on those channels).
+        What happened (:class:`EventKind`).
     message
-        What happened.
+        Details.
     """
 
     step: int
     t: float
-    kind: str
+    kind: EventKind
     message: str
+
+
+class LoopObserver(Protocol):
+    """Sees every period of a run (a log, a status line, a progress bar)."""
+
+    def on_period(self, row: dict[str, float]) -> None:
+        """One row of the log (file units) right after the period's powers went out.
+
+        An observer may also have ``on_end(result)``, called with the finished
+        :class:`ClosedLoopResult`.
+        """
+        ...
 
 
 @dataclass
 class ClosedLoopResult:
-    """Log of one closed-loop run (SI units; ``n + 1`` rows).
+    """Log of one closed-loop run (SI units; one row per period plus the final one).
 
     Attributes
     ----------
     t : ndarray (n+1,)
         Time (s).
     x : ndarray (n+1, 7)
-        True polar state from ``plant.state`` (rad, rad/s, °C); for a plant without one,
-        the measured pose, NaN velocities and the guard's temperature estimate.
-    measurement : ndarray (n+1, 2)
-        Measured ``(theta, phi)`` (rad).
+        True polar state from ``plant.state`` (rad, rad/s, °C); NaN for a plant without
+        one (the rig).
+    measurement : ndarray (n+1, 2 n_modules)
+        Measured poses (rad).
     reference : ndarray (n+1, 2)
         Reference ``(theta, phi)`` (rad).
-    u : ndarray (n+1, 3)
-        Powers sent (W), after the guard.
-    u_requested : ndarray (n+1, 3)
+    u : ndarray (n+1, n_channels)
+        Powers applied (W), after the guard and the plant's own limits.
+    u_requested : ndarray (n+1, n_channels)
         Powers the controller asked for (W; zero after an exception).
-    temperature_estimate : ndarray (n+1, 3)
+    temperature_estimate : ndarray (n+1, n_channels)
         The guard's host-side temperature estimate (°C).
     status : list of Status
         Controller status per row.
@@ -90,6 +136,14 @@ class ClosedLoopResult:
         Whether ``x`` is the plant's true state.
     meta : dict
         Description of the run.
+    stop_reason : str
+        ``"completed"``, ``"interrupted"`` or the plant error that ended the run.
+    guard_clips : int
+        Channel-periods the thermal guard reduced.
+    plant_columns : dict of ndarray
+        Per-period extra columns of the plant (rig timing and link health).
+    diagnostics : dict
+        End-of-run statistics of the plant (timing, link counters).
     """
 
     t: np.ndarray
@@ -105,12 +159,21 @@ class ClosedLoopResult:
     events: list[LoopEvent] = field(default_factory=list)
     has_true_state: bool = True
     meta: dict[str, Any] = field(default_factory=dict)
+    stop_reason: str = STOP_COMPLETED
+    guard_clips: int = 0
+    plant_columns: dict[str, np.ndarray] = field(default_factory=dict)
+    diagnostics: dict[str, Any] = field(default_factory=dict)
 
     # ------------------------------------------------------------------ views
     @property
+    def completed(self) -> bool:
+        """Whether the run lasted its whole duration."""
+        return self.stop_reason == STOP_COMPLETED
+
+    @property
     def pose(self) -> np.ndarray:
         """Achieved ``(theta, phi)`` (rad): true pose if known, else the measurement."""
-        return self.x[:, :2] if self.has_true_state else self.measurement
+        return self.x[:, :2] if self.has_true_state else self.measurement[:, :2]
 
     @property
     def metrics(self) -> TrackingMetrics:
@@ -126,25 +189,50 @@ class ClosedLoopResult:
         p, r = self.pose[keep], self.reference[keep]
         return tracking_metrics(p[:, 0], p[:, 1], r[:, 0], r[:, 1])
 
-    def sim_result(self) -> SimResult:
-        """The state/input part as a :class:`~tcawrist.sim.SimResult`."""
-        return SimResult(self.t, self.x, self.u, dict(self.meta))
+    def status_counts(self) -> dict[str, int]:
+        """How many periods ended in each controller status."""
+        periods = self.status[:-1] if len(self.status) > 1 else self.status
+        return {s.value: sum(1 for x in periods if x is s) for s in Status}
+
+    @property
+    def fallbacks(self) -> int:
+        """Periods in which the controller fell back (shifted plan or zero power)."""
+        c = self.status_counts()
+        return c[Status.FALLBACK_SHIFTED.value] + c[Status.FALLBACK_ZERO.value]
 
     def columns(self) -> dict[str, np.ndarray]:
-        """All log columns in file units (degrees, W, °C, s)."""
-        cols = self.sim_result().columns()
-        cols["meas_theta_deg"] = self.measurement[:, 0] * _RAD2DEG
-        cols["meas_phi_deg"] = self.measurement[:, 1] * _RAD2DEG
+        """All log columns in file units (degrees, W, °C, s); see :func:`log_columns`."""
+        n_mod = self.measurement.shape[1] // 2
+        n_ch = self.u.shape[1]
+        names = log_columns(n_mod, n_ch, self.has_true_state, tuple(self.plant_columns))
+        cols: dict[str, np.ndarray] = {"t_s": self.t}
+        if self.has_true_state:
+            cols["theta_deg"] = self.x[:, 0] * _RAD2DEG
+            cols["phi_deg"] = self.x[:, 1] * _RAD2DEG
+            cols["dtheta_deg_s"] = self.x[:, 2] * _RAD2DEG
+            cols["dphi_deg_s"] = self.x[:, 3] * _RAD2DEG
+            for i in range(n_ch):
+                cols[f"T{i + 1}_C"] = self.x[:, 4 + i]
+        for m in range(n_mod):
+            sfx = "" if n_mod == 1 else str(m + 1)
+            cols[f"meas_theta{sfx}_deg"] = self.measurement[:, 2 * m] * _RAD2DEG
+            cols[f"meas_phi{sfx}_deg"] = self.measurement[:, 2 * m + 1] * _RAD2DEG
         cols["ref_theta_deg"] = self.reference[:, 0] * _RAD2DEG
         cols["ref_phi_deg"] = self.reference[:, 1] * _RAD2DEG
-        for i in range(3):
+        for i in range(n_ch):
+            cols[f"P{i + 1}_W"] = self.u[:, i]
+        for i in range(n_ch):
             cols[f"P{i + 1}_req_W"] = self.u_requested[:, i]
-        for i in range(3):
+        for i in range(n_ch):
             cols[f"T{i + 1}_est_C"] = self.temperature_estimate[:, i]
-        cols["status_code"] = np.array([STATUS_CODES[s] for s in self.status], float)
+        code = np.array([STATUS_CODES[s] for s in self.status], float)
+        if len(code):
+            code[-1] = -1.0
+        cols["status_code"] = code
         cols["solve_time_s"] = self.solve_time_s
         cols["call_time_s"] = self.call_time_s
-        return cols
+        cols.update(self.plant_columns)
+        return {k: np.asarray(cols[k], float) for k in names}
 
     # ------------------------------------------------------------------ export
     def to_csv(self, path: str | Path) -> Path:
@@ -160,85 +248,39 @@ class ClosedLoopResult:
         return write_columns(self.columns(), path, self.meta)
 
     def summary(self) -> dict[str, Any]:
-        """Metrics (degrees), limits reached and events, JSON-ready."""
-        m = self.metrics.to_dict(degrees=True)
-        counts = {s.value: int(sum(1 for x in self.status[:-1] if x is s)) for s in Status}
+        """Metrics (degrees), limits reached, counts and events, JSON-ready."""
+        t0 = float(self.meta.get("metrics_from_s", 0.0))
+        m = self.metrics_from(t0 if self.t[-1] >= t0 else 0.0).to_dict(degrees=True)
+        periods = max(len(self.t) - 1, 1)
+        temps = self.x[:, 4:4 + self.u.shape[1]]
         return {
             "metrics": m,
+            "metrics_from_s": t0,
             "metrics_source": "true state" if self.has_true_state else "measurement",
+            "stop_reason": self.stop_reason,
             "max_power_W": float(np.max(self.u)),
             "min_power_W": float(np.min(self.u)),
-            "max_temperature_C": float(np.nanmax(self.x[:, 4:7])),
+            "max_temperature_C": (float(np.max(temps)) if self.has_true_state else None),
             "max_temperature_estimate_C": float(np.max(self.temperature_estimate)),
-            "energy_J": float(np.sum(self.u[:-1]) * (self.t[1] - self.t[0])) if len(self.t) > 1
-            else 0.0,
-            "status_counts": counts,
-            "mean_solve_time_s": float(np.mean(self.solve_time_s[:-1])) if len(self.t) > 1
-            else 0.0,
+            "energy_J": float(np.sum(self.u[:-1]) * (self.t[1] - self.t[0]))
+            if len(self.t) > 1 else 0.0,
+            "status_counts": self.status_counts(),
+            "fallbacks": self.fallbacks,
+            "guard_clips": self.guard_clips,
+            "mean_solve_time_s": float(np.mean(self.solve_time_s[:periods])),
             "max_call_time_s": float(np.max(self.call_time_s)),
-            "events": [e.__dict__ for e in self.events],
-            "meta": {k: (v if isinstance(v, int | float | str | bool) else str(v))
-                     for k, v in self.meta.items()},
+            "events": [{"step": e.step, "t": e.t, "kind": e.kind.value, "message": e.message}
+                       for e in self.events],
+            "diagnostics": self.diagnostics,
+            "meta": {k: (v if isinstance(v, int | float | str | bool) or v is None
+                         else str(v)) for k, v in self.meta.items()},
         }
 
-    def top_view_plot(self, path: str | Path, title: str | None = None,
-                      boundary: np.ndarray | None = None) -> Path:
-        """Reference vs achieved pose in the top-view plane (degrees), as a PNG.
 
-        Parameters
-        ----------
-        path
-            Output file.
-        title
-            Figure title.
-        boundary
-            Optional top-view polygon (rad), e.g. :attr:`ReachReport.boundary`, drawn
-            dotted.
-        """
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        path = Path(path)
-        rx, ry = top_view(self.reference[:, 0], self.reference[:, 1])
-        ax_, ay_ = top_view(self.pose[:, 0], self.pose[:, 1])
-        fig, ax = plt.subplots(figsize=(5.5, 5.5))
-        if boundary is not None:
-            b = np.vstack([boundary, boundary[:1]]) * _RAD2DEG
-            ax.plot(b[:, 0], b[:, 1], ":", color="0.5", lw=1, label="reachable (static)")
-        ax.plot(rx * _RAD2DEG, ry * _RAD2DEG, "--", color="k", lw=1.2, label="reference")
-        ax.plot(ax_ * _RAD2DEG, ay_ * _RAD2DEG, "-", color="tab:red", lw=1.2,
-                label="achieved" if self.has_true_state else "measured")
-        ax.plot([0], [0], "+", color="0.4")
-        ax.set_xlabel(r"$\theta\cos\varphi$ (°)")
-        ax.set_ylabel(r"$\theta\sin\varphi$ (°)")
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="upper right", fontsize=8)
-        if title:
-            ax.set_title(title, fontsize=10)
-        fig.tight_layout()
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
-        return path
-
-
-def settled_rest_state(model: Any) -> np.ndarray:
-    """Polar state at rest at the static equilibrium with every TCA at ambient temperature.
-
-    The nominal wrist is straight there; a twin with per-TCA stiffness spread is not
-    (the ``twin`` preset rests at about 0.7°), and a run started straight would begin with
-    that swing. A real rig sits at this state before a run.
-    """
-    from tcawrist.control.references import static_pose
-
-    t_amb = model.params.environment.ambient_C
-    tx, ty = static_pose(model, [t_amb] * 3)
-    theta = 2 * math.asin(min(1.0, math.hypot(tx, ty)))
-    if theta < 1e-9:  # straight: the direction is undefined, use 0 as pose_from_tilt does
-        return model.rest_state(0.0, 0.0)
-    return model.rest_state(theta, math.atan2(ty, tx) % (2 * math.pi))
+def _describe(owner: Any) -> str | None:
+    model = getattr(owner, "model", None)
+    params = getattr(model, "params", None)
+    return None if params is None else params.name
 
 
 def _default_guard(controller: Controller, plant: Any, dt: float) -> ThermalGuard:
@@ -246,20 +288,27 @@ def _default_guard(controller: Controller, plant: Any, dt: float) -> ThermalGuar
         model = getattr(owner, "model", None)
         if model is not None and hasattr(model, "params"):
             return ThermalGuard(model.params, dt)
-    raise ValueError("run_closed_loop: neither the controller nor the plant has a model "
-                     "with parameters; pass guard=ThermalGuard(params, dt)")
+    raise LoopError("run_closed_loop: neither the controller nor the plant has a model with "
+                    "parameters; pass guard=ThermalGuard(params, dt)")
 
 
-def _check_u(u: Any) -> np.ndarray:
-    arr = np.asarray(u, dtype=float)
-    if arr.shape != (3,):
-        raise ValueError(f"controller returned u of shape {arr.shape}, expected (3,)")
+def _controller_u(rec: Any, n_ch: int) -> np.ndarray:
+    arr = np.asarray(rec.u, dtype=float)
+    if arr.shape != (n_ch,):
+        raise ValueError(f"controller returned u of shape {arr.shape}, expected ({n_ch},)")
     return arr
 
 
-def run_closed_loop(controller: Controller, plant: Any, reference: Trajectory,
-                    duration: float, guard: ThermalGuard | None = None,
-                    progress: bool = False, x0: np.ndarray | None = None) -> ClosedLoopResult:
+class _InvalidOutputError(Exception):
+    pass
+
+
+def run_closed_loop(controller: Controller, plant: Plant, reference: Any, duration: float,
+                    *, guard: ThermalGuard | None = None, x0: np.ndarray | None = None,
+                    initial_temperatures: Any = None, memory: ThermalMemory | None = None,
+                    observers: Sequence[LoopObserver] = (),
+                    on_progress: Callable[[float, float], None] | None = None,
+                    meta: dict[str, Any] | None = None) -> ClosedLoopResult:
     """Run a controller against a plant along a reference.
 
     Parameters
@@ -267,113 +316,245 @@ def run_closed_loop(controller: Controller, plant: Any, reference: Trajectory,
     controller
         Any :class:`~tcawrist.control.base.Controller`; if it has ``preview_times``
         (future offsets in s), the :class:`~tcawrist.control.base.Reference` it gets
-        carries the reference at ``t + preview_times`` as ``preview``.
+        carries the reference at ``t + preview_times`` as ``preview``. Optional methods:
+        ``attach(spec)`` (learn the plant's :class:`~tcawrist.interfaces.PlantSpec`
+        before the run) and ``applied(u)`` (the powers the plant applied in the period
+        it was called for).
     plant
-        ``reset(x0) -> (theta, phi)``, ``step(u) -> (theta, phi)``, ``dt``; ``state``
-        (true polar state) is logged when present.
+        A plant of :mod:`tcawrist.interfaces`.
     reference
-        The trajectory (``at(t)``).
+        The trajectory (``at(t) -> (theta, phi)``).
     duration
-        Simulated time (s), rounded to whole periods of ``plant.dt``.
+        Run length (s), rounded to whole periods of ``plant.spec.dt``.
     guard
         Thermal guard; default: one built from the controller's model's parameters
-        (else the plant's), with the plant's ``dt``.
-    progress
-        Show a progress bar.
+        (else the plant's), with the plant's ``dt``. Its power limit is lowered to the
+        plant's ``max_power_W``.
     x0
-        Initial true state of a simulated plant (default: at rest, straight, ambient);
-        its temperatures also initialise the guard.
+        Initial true state of a simulated plant (default: at rest, straight, ambient).
+    initial_temperatures
+        Where the guard's estimate starts (°C); default: ``x0``'s temperatures, else what
+        ``memory`` remembers, else ambient.
+    memory
+        The rig's :class:`~tcawrist.control.safety.ThermalMemory`: the guard starts from
+        it and it is updated every second of run time and at the end.
+    observers
+        Each gets every row (:class:`LoopObserver`).
+    on_progress
+        Called with ``(t, duration)`` about every 1 % of the run.
+    meta
+        Extra entries for the result's ``meta``.
 
     Returns
     -------
     ClosedLoopResult
+
+    Raises
+    ------
+    ValueError
+        Bad arguments (a dt mismatch, a duration shorter than one period).
+    LoopError
+        The plant failed before the first period.
     """
-    dt = float(plant.dt)
+    spec = plant.spec
+    dt = float(spec.dt)
     if not math.isclose(float(controller.dt), dt, rel_tol=1e-9):
         raise ValueError(f"run_closed_loop: controller dt = {controller.dt} s differs from "
-                         f"plant dt = {dt} s")
-    if not duration > 0:
-        raise ValueError(f"run_closed_loop: duration must be > 0 s, got {duration}")
+                        f"plant dt = {dt} s")
+    if not (math.isfinite(duration) and duration > 0):
+        raise ValueError(f"run_closed_loop: duration must be a finite time > 0 s, got "
+                        f"{duration}")
     n = int(round(duration / dt))
     if n < 1:
         raise ValueError(f"run_closed_loop: duration {duration} s is shorter than one period "
-                         f"({dt} s)")
+                        f"({dt} s)")
+    n_ch, n_mod = spec.n_channels, spec.n_modules
     guard = guard if guard is not None else _default_guard(controller, plant, dt)
+    if guard.n != n_ch:
+        raise LoopError(f"run_closed_loop: the guard has {guard.n} channels, the plant "
+                        f"{n_ch}")
+    guard.set_power_limits(spec.max_power_W)
+    attach = getattr(controller, "attach", None)
+    if attach is not None:
+        attach(spec)
+    applied_hook = getattr(controller, "applied", None)
     preview_times = getattr(controller, "preview_times", None)
     if preview_times is not None:
         preview_times = np.asarray(preview_times, float).ravel()
-
-    controller.reset()
-    meas = plant.reset(x0) if x0 is not None else plant.reset()
-    guard.reset(None if x0 is None else np.asarray(x0, float)[4:7])
     has_state = hasattr(plant, "state")
+    telemetry = getattr(plant, "telemetry", None)
+    stop = getattr(plant, "stop", None)
 
-    t_all = dt * np.arange(n + 1)
-    X = np.full((n + 1, 7), np.nan)
-    M, R = np.zeros((n + 1, 2)), np.zeros((n + 1, 2))
-    U, Ureq, Test = np.zeros((n + 1, 3)), np.zeros((n + 1, 3)), np.zeros((n + 1, 3))
-    solve, call = np.zeros(n + 1), np.zeros(n + 1)
+    if initial_temperatures is None and x0 is not None:
+        initial_temperatures = np.asarray(x0, float)[4:4 + n_ch]
+    if initial_temperatures is None and memory is not None:
+        initial_temperatures = memory.recall(guard)
+    guard.reset(initial_temperatures)
+    controller.reset()
+    seed_t = getattr(controller, "seed_temperatures", None)
+    if seed_t is not None and initial_temperatures is not None:
+        seed_t(guard.temperatures.copy())
+
+    rows = n + 1
+    T_all = dt * np.arange(rows)
+    ref_th, ref_ph = (np.asarray(v, float) for v in reference.at(T_all))
+    X = np.full((rows, 7), np.nan)
+    M = np.full((rows, 2 * n_mod), np.nan)
+    U, Ureq, Test = np.zeros((rows, n_ch)), np.zeros((rows, n_ch)), np.zeros((rows, n_ch))
+    solve, call = np.zeros(rows), np.zeros(rows)
     status: list[Status] = []
     events: list[LoopEvent] = []
-    ref_th, ref_ph = reference.at(t_all)
+    extra_cols: dict[str, np.ndarray] = {}
+    times = np.zeros(rows)
+    stop_reason = STOP_COMPLETED
+    next_progress, next_save = 0.0, 1.0
+    k = 0  # rows written
+    zero = np.zeros(n_ch)
 
-    def record_state(k: int, m: tuple[float, float]) -> None:
-        M[k] = m
-        if has_state:
-            X[k] = plant.state
+    R = np.zeros((rows, 2))
+
+    def record(kk: int, idx: int, meas: np.ndarray) -> None:
+        times[kk] = idx * dt
+        if idx < rows:
+            R[kk] = ref_th[idx], ref_ph[idx]
         else:
-            X[k, :2] = m
-            X[k, 4:7] = guard.temperatures
-        Test[k] = guard.temperatures
-        R[k] = ref_th[k], ref_ph[k]
+            rt, rp = reference.at(np.asarray(idx * dt))
+            R[kk] = float(rt), float(rp)
+        M[kk] = meas
+        if has_state:
+            X[kk] = plant.state
+        Test[kk] = guard.temperatures
+        if telemetry is not None:
+            for name, v in telemetry().items():
+                col = extra_cols.get(name)
+                if col is None:
+                    col = extra_cols[name] = np.full(rows, np.nan)
+                col[kk] = v
 
-    bar: Any = nullcontext()
-    if progress:
-        from tcawrist.cli.progress import make_progress
-
-        bar = make_progress()
-    with bar as pb:
-        task = pb.add_task("closed loop", total=n * dt) if progress else None
-        for k in range(n):
-            t = float(t_all[k])
-            record_state(k, meas)
+    try:
+        meas = np.asarray(plant.reset(x0) if x0 is not None else plant.reset(), float)
+    except KeyboardInterrupt:
+        if stop is not None:
+            stop()
+        raise LoopError("run_closed_loop: interrupted before the first period") from None
+    except Exception as exc:
+        if stop is not None:
+            stop()
+        raise LoopError(f"the plant failed to start: {type(exc).__name__}: {exc}") from exc
+    try:
+        while k < n:
+            idx = int(round(plant.t / dt))
+            if idx >= n:  # the rig skipped past the end (deadline misses)
+                break
+            t = idx * dt
+            record(k, idx, meas)
             preview = None
             if preview_times is not None:
                 pth, pph = reference.at(t + preview_times)
                 preview = np.column_stack([pth, pph])
-            ref = Reference(float(ref_th[k]), float(ref_ph[k]), preview)
+            ref = Reference(float(ref_th[idx]), float(ref_ph[idx]), preview)
             c0 = time.perf_counter()
             try:
-                rec: StepRecord = controller(t, (float(meas[0]), float(meas[1])), ref)
-                u = _check_u(rec.u)
+                rec: StepRecord = controller(t, meas, ref)
+                try:
+                    u = _controller_u(rec, n_ch)
+                except ValueError as exc:
+                    raise _InvalidOutputError(str(exc)) from None
                 stat, st = rec.status, float(rec.solve_time_s)
                 if not np.all(np.isfinite(u)):
-                    events.append(LoopEvent(k, t, "nonfinite_output",
+                    events.append(LoopEvent(k, t, EventKind.NONFINITE_OUTPUT,
                                             f"controller returned u = {u.tolist()}; the guard "
                                             f"sends 0 W on the non-finite channels"))
+            except _InvalidOutputError as exc:
+                events.append(LoopEvent(k, t, EventKind.INVALID_OUTPUT, str(exc)))
+                u, stat, st = zero, Status.FALLBACK_ZERO, 0.0
             except Exception as exc:  # noqa: BLE001 - any controller failure -> zero power
-                kind = ("invalid_output" if isinstance(exc, ValueError)
-                        and "controller returned u" in str(exc) else "controller_exception")
-                events.append(LoopEvent(k, t, kind, f"{type(exc).__name__}: {exc}"))
-                u, stat, st = np.zeros(3), Status.FALLBACK_ZERO, 0.0
+                events.append(LoopEvent(k, t, EventKind.CONTROLLER_EXCEPTION,
+                                        f"{type(exc).__name__}: {exc}"))
+                u, stat, st = zero, Status.FALLBACK_ZERO, 0.0
             call[k] = time.perf_counter() - c0
             solve[k] = st
             status.append(stat)
             Ureq[k] = u
-            U[k] = guard.apply(u)
-            meas = plant.step(U[k])
-            if progress and (k % 10 == 9 or k == n - 1):
-                pb.update(task, completed=(k + 1) * dt)
-    record_state(n, meas)
-    U[n], Ureq[n], solve[n], call[n] = U[n - 1], Ureq[n - 1], solve[n - 1], call[n - 1]
+            applied = np.asarray(plant.apply(guard.filter(u)), float)
+            U[k] = applied
+            guard.advance(applied)
+            if applied_hook is not None:
+                applied_hook(applied)
+            k += 1  # period k - 1 is complete: a failing observer cannot lose it
+            if observers:
+                row = _row(k - 1, X, M, ref_th[idx], ref_ph[idx], U, Ureq, Test, stat, st,
+                           call[k - 1], extra_cols, t, has_state, n_mod)
+                for ob in observers:
+                    ob.on_period(row)
+            if on_progress is not None and t >= next_progress:
+                on_progress(t, n * dt)
+                next_progress = t + 0.01 * n * dt
+            if memory is not None and t >= next_save:
+                memory.save(guard.temperatures)
+                next_save = t + 1.0
+            meas = np.asarray(plant.advance(), float)
+    except KeyboardInterrupt:
+        stop_reason = STOP_INTERRUPTED
+    except Exception as exc:  # noqa: BLE001 - a failing plant ends the run cleanly
+        stop_reason = f"{type(exc).__name__}: {exc}"
+    finally:
+        if stop is not None:
+            stop()
+        if memory is not None:
+            memory.save(guard.temperatures)
+    if k == 0:
+        raise LoopError(f"the run ended before its first period: {stop_reason}")
+    # final row: the last measurement, with zero power from there on
+    idx_end = max(int(round(plant.t / dt)), int(round(times[k - 1] / dt)) + 1)
+    record(k, idx_end, meas)
     status.append(status[-1])
-    meta = {"controller": type(controller).__name__, "reference": repr(reference),
-            "dt_s": dt, "duration_s": n * dt}
-    model = getattr(plant, "model", None)
-    if model is not None and hasattr(model, "params"):
-        meta["plant_params"] = model.params.name
-    cmodel = getattr(controller, "model", None)
-    if cmodel is not None and hasattr(cmodel, "params"):
-        meta["model_params"] = cmodel.params.name
-    return ClosedLoopResult(t_all, X, M, R, U, Ureq, Test, status, solve, call, events,
-                            has_state, meta)
+    end = k + 1
+    info = {"controller": type(controller).__name__, "reference": repr(reference),
+            "dt_s": dt, "duration_s": n * dt, "plant_params": _describe(plant),
+            "model_params": _describe(controller)}
+    info.update(meta or {})
+    diagnostics = getattr(plant, "diagnostics", None)
+    res = ClosedLoopResult(
+        times[:end].copy(), X[:end], M[:end], R[:end], U[:end], Ureq[:end], Test[:end],
+        status, solve[:end], call[:end], events, has_state,
+        {k_: v for k_, v in info.items() if v is not None}, stop_reason, guard.clip_count,
+        {name: col[:end] for name, col in extra_cols.items()},
+        diagnostics() if diagnostics is not None else {})
+    for ob in observers:
+        on_end = getattr(ob, "on_end", None)
+        if on_end is not None:
+            on_end(res)
+    return res
+
+
+def _row(k: int, X: np.ndarray, M: np.ndarray, rth: float, rph: float, U: np.ndarray,
+         Ureq: np.ndarray, Test: np.ndarray, stat: Status, solve: float, call: float,
+         extra: dict[str, np.ndarray], t: float, has_state: bool, n_mod: int
+         ) -> dict[str, float]:
+    """One log row (file units) of period ``k``."""
+    row: dict[str, float] = {"t_s": t}
+    if has_state:
+        x = X[k]
+        row.update({"theta_deg": x[0] * _RAD2DEG, "phi_deg": x[1] * _RAD2DEG,
+                    "dtheta_deg_s": x[2] * _RAD2DEG, "dphi_deg_s": x[3] * _RAD2DEG})
+        for i in range(U.shape[1]):
+            row[f"T{i + 1}_C"] = x[4 + i]
+    for m in range(n_mod):
+        sfx = "" if n_mod == 1 else str(m + 1)
+        row[f"meas_theta{sfx}_deg"] = M[k, 2 * m] * _RAD2DEG
+        row[f"meas_phi{sfx}_deg"] = M[k, 2 * m + 1] * _RAD2DEG
+    row["ref_theta_deg"] = rth * _RAD2DEG
+    row["ref_phi_deg"] = rph * _RAD2DEG
+    for i in range(U.shape[1]):
+        row[f"P{i + 1}_W"] = U[k, i]
+    for i in range(U.shape[1]):
+        row[f"P{i + 1}_req_W"] = Ureq[k, i]
+    for i in range(U.shape[1]):
+        row[f"T{i + 1}_est_C"] = Test[k, i]
+    row["status_code"] = STATUS_CODES[stat]
+    row["solve_time_s"] = solve
+    row["call_time_s"] = call
+    for name, col in extra.items():
+        row[name] = col[k]
+    return row

@@ -39,6 +39,7 @@ from tcawrist.control.estimators import (
 from tcawrist.control.nmpc_config import AngleUnit, EstimatorKind, NmpcConfig, QpSolver
 from tcawrist.control.nmpc_ocp import CondensedOcp
 from tcawrist.control.nmpc_qp import DenseQp, QpError
+from tcawrist.interfaces import PlantSpec
 from tcawrist.model.wrist import WristModel
 
 __all__ = ["NmpcController", "NmpcConfig", "AngleUnit", "EstimatorKind", "QpSolver",
@@ -120,11 +121,37 @@ class NmpcController:
         self.preview_times = self.config.step_s * np.arange(1, p + 1)
         self.estimator = estimator or make_estimator(model, self.config, self.dt)
         self.failure = failure
-        self.max_power = self.ocp.max_power
+        self.max_power = np.full(3, float(self.ocp.max_power))
         self._lbx = np.zeros(3 * N)
-        self._ubx = np.full(3 * N, self.max_power)
+        self._ubx = np.tile(self.max_power, N)
         self.qp.set_constant(self.ocp.G, self._lbx, self._ubx)
+        #: wall-clock budget applies only where time is real (see :meth:`attach`)
+        self.realtime = False
         self.reset()
+
+    def attach(self, spec: PlantSpec) -> None:
+        """Plan within the plant's input limits; use the wall-clock budget only in real time.
+
+        The upper bound of every move becomes ``min(P_max of the model or config,
+        spec.max_power_W)`` per channel. In simulation (``spec.realtime`` False) a solve is
+        bounded by ``sqp_iterations`` alone, so results do not depend on machine load.
+        """
+        up = np.minimum(float(self.ocp.max_power), np.asarray(spec.max_power_W, float))
+        if up.shape != (3,):
+            raise ValueError(f"NmpcController: the plant has {up.size} channels, the model 3")
+        self.max_power = up
+        self._ubx = np.tile(up, self.ocp.N)
+        self.qp.set_constant(self.ocp.G, self._lbx, self._ubx)
+        self.realtime = bool(spec.realtime)
+
+    def applied(self, u: np.ndarray) -> None:
+        """The powers the plant applied in the period just commanded (W): the estimator
+        advances with these, not with what this controller asked for."""
+        self._u_sent = np.array(u, dtype=float).reshape(3)
+
+    def seed_temperatures(self, temperatures: np.ndarray) -> None:
+        """Start the temperature estimate from ``temperatures`` (°C), e.g. a hot rig."""
+        self.estimator.reset(np.asarray(temperatures, float))
 
     def __repr__(self) -> str:
         c = self.config
@@ -187,7 +214,7 @@ class NmpcController:
             z_lin = data.top_view.ravel() + data.jacobian @ step
             U = res.x.reshape(self.ocp.N, 3)
             if (float(np.max(np.abs(step))) < cfg.sqp_tolerance
-                    or time.perf_counter() - start > cfg.timeout_s):
+                    or (self.realtime and time.perf_counter() - start > cfg.timeout_s)):
                 break
         return OcpSolution(moves=U, top_view=z_lin.reshape(self.ocp.p, 2),
                            iterations=qp_iterations, sqp_iterations=sqp, cost=data.cost)
@@ -216,7 +243,7 @@ class NmpcController:
             if self.failure is not None and self.failure(t):
                 raise QpError("injected failure")
             sol = self.solve_ocp(T, U, ref, u_prev, self._bias, start)
-            if time.perf_counter() - start > cfg.timeout_s:
+            if self.realtime and time.perf_counter() - start > cfg.timeout_s:
                 raise SolveTimeoutError(f"solve exceeded timeout_s = {cfg.timeout_s:g} s")
             U = np.clip(sol.moves, 0.0, self.max_power)
             status = Status.OK

@@ -30,7 +30,7 @@ import numpy as np
 from tcawrist.control.nmpc_config import NmpcConfig
 from tcawrist.control.nmpc_model import (
     BufferedFunction,
-    ThermalModel,
+    ThermalStep,
     check_model,
     static_function,
 )
@@ -84,7 +84,7 @@ class CondensedOcp:
         check_model(model)
         self.model, self.config = model, config
         self.p, self.N = config.prediction_steps, config.control_steps
-        self.thermal = ThermalModel.from_model(model, config.step_s)
+        self.thermal = ThermalStep.of(model.params, config.step_s)
         self.max_power = (model.params.max_power_W if config.max_power_W is None
                           else float(config.max_power_W))
         self.max_temperature = (model.params.supply.max_temperature_C

@@ -29,6 +29,7 @@ from enum import StrEnum
 import numpy as np
 
 from tcawrist.control.base import Reference, Status, StepRecord
+from tcawrist.interfaces import PlantSpec
 from tcawrist.model import WristModel
 
 __all__ = ["Derivative", "PidGains", "PidController"]
@@ -98,6 +99,11 @@ class PidController:
             raise ValueError(f"PidController: bias_W = {self.gains.bias_W:g} W exceeds P_max = "
                              f"{self.p_max:g} W")
         self.reset()
+
+    def attach(self, spec: PlantSpec) -> None:
+        """Saturate at what the plant can apply: ``min(P_max, spec.max_power_W)`` per channel."""
+        self.p_max = np.minimum(self.model.params.max_power_W,
+                                np.asarray(spec.max_power_W, float).reshape(3))
 
     def reset(self) -> None:
         """Zero the integrators and forget the previous sample."""

@@ -24,13 +24,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from tcawrist.params import WristParams
+from tcawrist.model.kinematics import from_top_view, top_view
 
 __all__ = [
     "Trajectory",
@@ -44,10 +44,6 @@ __all__ = [
     "make_reference",
     "top_view",
     "from_top_view",
-    "ReachEntry",
-    "ReachReport",
-    "reachable",
-    "static_pose",
 ]
 
 TWO_PI = 2 * math.pi
@@ -69,21 +65,6 @@ class Trajectory(Protocol):
 
 
 # ----------------------------------------------------------------------------- helpers
-def top_view(theta: Any, phi: Any) -> tuple[np.ndarray, np.ndarray]:
-    """Top-view point ``(theta cos phi, theta sin phi)`` (rad) of a pose."""
-    theta, phi = np.asarray(theta, float), np.asarray(phi, float)
-    return theta * np.cos(phi), theta * np.sin(phi)
-
-
-def from_top_view(x: Any, y: Any) -> tuple[np.ndarray, np.ndarray]:
-    """Inverse of :func:`top_view`: ``theta >= 0``, ``phi`` in ``[0, 2 pi)`` (0 at the centre)."""
-    x, y = np.asarray(x, float), np.asarray(y, float)
-    theta = np.hypot(x, y)
-    phi = np.mod(np.arctan2(y, x), TWO_PI)
-    phi = np.where((theta == 0) | (phi >= TWO_PI), 0.0, phi)
-    return theta, phi
-
-
 def _positive(obj: Any, *names: str) -> None:
     for n in names:
         v = getattr(obj, n)
@@ -446,204 +427,3 @@ def make_reference(name: str, **options: Any) -> Trajectory:
                              f"got {value!r}")
         kwargs[target] = float(value) * scale
     return factory(**kwargs)
-
-
-# ----------------------------------------------------------------------------- reach
-def static_pose(model: Any, temperatures: Any, guess: Sequence[float] = (0.0, 0.0),
-                ) -> np.ndarray:
-    """Tilt coordinates ``(tx, ty)`` of the static equilibrium at given TCA temperatures.
-
-    Solves ``acceleration = 0`` at zero velocity of the model's dynamics (tilt
-    coordinates) by Newton's method with a finite-difference Jacobian.
-
-    Parameters
-    ----------
-    model
-        A :class:`~tcawrist.model.WristModel` (derived variant: tilt coordinates).
-    temperatures
-        ``(T1, T2, T3)`` (°C).
-    guess
-        Starting point ``(tx, ty)``.
-
-    Returns
-    -------
-    ndarray
-        ``(tx, ty)`` of the equilibrium.
-    """
-    T = np.asarray(temperatures, float)
-    u = np.zeros(3)
-
-    def acc(q: np.ndarray) -> np.ndarray:
-        return model.dynamics_internal(np.r_[q, 0.0, 0.0, T], u)[2:4]
-
-    q = np.asarray(guess, float).copy()
-    h = 1e-7
-    for _ in range(50):
-        f = acc(q)
-        J = np.column_stack([(acc(q + h * e) - f) / h for e in np.eye(2)])
-        step = np.linalg.solve(J, -f)
-        q = q + step
-        if np.max(np.abs(step)) < 1e-13:
-            break
-    else:
-        raise RuntimeError(f"static_pose: no equilibrium found at T = {T.tolist()} °C")
-    return q
-
-
-@dataclass(frozen=True)
-class ReachEntry:
-    """How one reference sits in the reachable set.
-
-    Attributes
-    ----------
-    name
-        Label of the reference.
-    inside
-        True if every sample lies inside the reachable set.
-    margin_rad
-        Smallest distance of a sample to the set's boundary in the top view (rad);
-        negative when the reference leaves the set (then: the largest excursion outside).
-    fraction_outside
-        Share of the samples outside.
-    first_outside_s
-        First time the reference is outside (s), ``None`` if never.
-    """
-
-    name: str
-    inside: bool
-    margin_rad: float
-    fraction_outside: float
-    first_outside_s: float | None
-
-    def message(self) -> str:
-        """A one-line human-readable verdict (degrees)."""
-        if self.inside:
-            return (f"{self.name}: inside the quasi-static reachable set "
-                    f"(margin {math.degrees(self.margin_rad):.2f} deg)")
-        return (f"{self.name}: leaves the quasi-static reachable set at t = "
-                f"{self.first_outside_s:g} s, by up to {math.degrees(-self.margin_rad):.2f} "
-                f"deg ({100 * self.fraction_outside:.0f}% of the time outside); the wrist "
-                f"cannot follow it there at T <= T_max")
-
-
-@dataclass(frozen=True)
-class ReachReport:
-    """Quasi-static reachable set of a parameter set and the verdict for some references.
-
-    Attributes
-    ----------
-    params_name
-        Parameter set used.
-    cap_temperature_C
-        Highest steady temperature of each TCA, ``min(T_max, T_amb + P_max / lambda_i)``.
-    boundary
-        Top-view vertices of the reachable set (rad), counter-clockwise, shape (m, 2).
-    max_theta_rad
-        Largest bending angle in the set (rad).
-    entries
-        One :class:`ReachEntry` per reference.
-    """
-
-    params_name: str
-    cap_temperature_C: tuple[float, float, float]
-    boundary: np.ndarray
-    max_theta_rad: float
-    entries: tuple[ReachEntry, ...]
-
-    @property
-    def ok(self) -> bool:
-        """True when every reference stays inside."""
-        return all(e.inside for e in self.entries)
-
-    def warnings(self) -> list[str]:
-        """Messages for the references that leave the set."""
-        return [e.message() for e in self.entries if not e.inside]
-
-    def contains(self, x: Any, y: Any) -> np.ndarray:
-        """Signed distance (rad) of top-view points to the boundary (> 0 inside)."""
-        return _signed_distance(self.boundary, np.asarray(x, float), np.asarray(y, float))
-
-
-def _signed_distance(poly: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Signed distance to a convex counter-clockwise polygon (> 0 inside)."""
-    a, b = poly, np.roll(poly, -1, axis=0)
-    d = b - a
-    n = np.column_stack([d[:, 1], -d[:, 0]]) / np.hypot(d[:, 0], d[:, 1])[:, None]  # outward
-    pts = np.stack([x, y], axis=-1)[..., None, :]
-    s = np.sum((pts - a) * n, axis=-1)  # > 0 outside each edge
-    return -np.max(s, axis=-1)
-
-
-def reachable(params: WristParams, refs: Mapping[str, Trajectory] | Sequence[Trajectory],
-              samples_per_edge: int = 9, dt: float = 0.1) -> ReachReport:
-    """Quasi-static reachable set of a parameter set, and whether references leave it.
-
-    Each TCA's temperature may lie in ``[T_amb, T_cap,i]`` with
-    ``T_cap,i = min(T_max, T_amb + P_max / lambda_i)`` (steady state of Eq. (1) at the
-    highest power). The static equilibrium of the model (zero velocity and acceleration,
-    :func:`static_pose`) is solved at points along the twelve edges of that temperature
-    box; the reachable set is taken as the convex hull of their top-view poses. For a
-    map from temperatures to pose that is linear (as here, to well under 1 % for the
-    ``paper`` set) this is exact: the image of a box is the hull of its edges' images.
-
-    Parameters
-    ----------
-    params
-        The parameter set (with load, TCA count and wind factor already applied).
-    refs
-        References by name (or a sequence, then named by their class).
-    samples_per_edge
-        Temperature points per edge of the box.
-    dt
-        Sampling period of the references (s).
-
-    Returns
-    -------
-    ReachReport
-    """
-    from scipy.spatial import ConvexHull
-
-    from tcawrist.model import WristModel
-
-    model = WristModel(params)
-    eff = params.effective_tca()
-    t_amb = params.environment.ambient_C
-    t_max = params.supply.max_temperature_C
-    cap = tuple(min(t_max, t_amb + params.max_power_W / lam) for lam in eff["lam"])
-    lo, hi = np.full(3, t_amb), np.asarray(cap)
-    corners = np.array([[(i >> k) & 1 for k in range(3)] for i in range(8)], float)
-    pts = []
-    guess = np.zeros(2)
-    s = np.linspace(0.0, 1.0, samples_per_edge)
-    for i in range(8):
-        for k in range(3):
-            if corners[i, k] == 0:
-                a = corners[i]
-                b = a.copy()
-                b[k] = 1.0
-                for f in s:
-                    T = lo + (hi - lo) * (a + f * (b - a))
-                    guess = static_pose(model, T, guess)
-                    pts.append(guess)
-    tilt = np.asarray(pts)
-    theta = 2 * np.arcsin(np.clip(np.hypot(tilt[:, 0], tilt[:, 1]), 0, 1))
-    phi = np.arctan2(tilt[:, 1], tilt[:, 0])
-    xy = np.column_stack(top_view(theta, phi))
-    hull = ConvexHull(xy)
-    boundary = xy[hull.vertices]  # counter-clockwise for 2-D hulls
-    items = refs.items() if isinstance(refs, Mapping) else [
-        (type(r).__name__.lower(), r) for r in refs]
-    entries = []
-    for name, ref in items:
-        t = np.arange(0.0, ref.duration + 0.5 * dt, dt)
-        x, y = top_view(*ref.at(t))
-        sd = _signed_distance(boundary, x, y)
-        out = sd < 0
-        margin = float(np.min(sd))
-        entries.append(ReachEntry(
-            name=name, inside=not out.any(), margin_rad=margin,
-            fraction_outside=float(out.mean()),
-            first_outside_s=float(t[np.argmax(out)]) if out.any() else None))
-    return ReachReport(params_name=params.name, cap_temperature_C=cap, boundary=boundary,
-                       max_theta_rad=float(np.max(np.hypot(boundary[:, 0], boundary[:, 1]))),
-                       entries=tuple(entries))

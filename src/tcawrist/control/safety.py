@@ -2,31 +2,36 @@
 
 The TCA temperature is not measured (the paper computes it "within the controller using
 the thermodynamic model Eq. (1)"), so the guard runs that model on the host, open loop,
-driven by the powers actually sent. Over one period of length ``dt`` with the power ``P``
-held, Eq. (1) has the exact solution
-
-    T+ = T_amb + (T - T_amb) a + P / lambda (1 - a),    a = exp(-dt / tau),  tau = C_th / lambda
-
-so ``T+ <= T_max - margin`` holds for
-
-    P <= lambda ((T_max - margin - T_amb) - (T - T_amb) a) / (1 - a).
+driven by the powers the plant reports as *applied* (after its own duty caps). With the
+exact step of :class:`~tcawrist.model.thermal.ThermalStep`, ``T+ <= T_max - margin``
+holds for every power below :meth:`~tcawrist.model.thermal.ThermalStep.power_bound`.
 
 Each channel's request is capped by that bound and clipped to ``[0, P_max]``; NaN or
 infinite requests become 0 W. The temperature bound holds for the guard's model; a plant
 whose TCAs heat faster than the model (smaller ``C_th`` or ``lambda``) may run hotter,
-which is what ``margin_K`` is for.
+which is what ``margin_K`` and ``conductance_scale`` (< 1: assume worse cooling than the
+model) are for.
+
+:class:`ThermalMemory` persists the guard's last estimate with its wall-clock time, so
+that a run started right after another one starts from the hot TCAs, cooled by the time
+in between, instead of from ambient.
 """
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from tcawrist.model.thermal import ThermalStep
 from tcawrist.params import WristParams
 
-__all__ = ["ThermalGuard"]
+__all__ = ["ThermalGuard", "ThermalMemory", "ThermalMemoryError"]
 
 
 class ThermalGuard:
@@ -41,78 +46,144 @@ class ThermalGuard:
         Control period (s).
     margin_K
         Keep the predicted temperature at least this far below ``T_max`` (K).
+    conductance_scale
+        Factor on the model's conductances used by the guard (``<= 1`` is conservative:
+        the guard assumes the TCAs cool more slowly than the model says).
 
     Attributes
     ----------
-    temperatures : ndarray (3,)
+    temperatures : ndarray (n,)
         Current temperature estimate (°C).
-    clipped : ndarray (3,) of bool
-        Which channels the last :meth:`apply` reduced (or raised from below 0 / NaN).
+    clipped : ndarray (n,) of bool
+        Which channels the last :meth:`filter` reduced (or raised from below 0 / NaN).
+    clip_count : int
+        Channel-periods clipped since :meth:`reset`.
     """
 
-    def __init__(self, params: WristParams, dt: float = 0.1, margin_K: float = 0.0) -> None:
-        if not dt > 0:
+    def __init__(self, params: WristParams, dt: float = 0.1, margin_K: float = 0.0,
+                 conductance_scale: float = 1.0) -> None:
+        if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"ThermalGuard: dt must be > 0 s, got {dt}")
         if not 0 <= margin_K < params.supply.max_temperature_C - params.environment.ambient_C:
             raise ValueError(f"ThermalGuard: margin_K must be in [0, T_max - T_amb), got "
                              f"{margin_K}")
-        eff = params.effective_tca()
+        if not 0 < conductance_scale <= 1:
+            raise ValueError(f"ThermalGuard: conductance_scale must be in (0, 1], got "
+                             f"{conductance_scale}")
         self.dt = float(dt)
-        self.lam = np.asarray(eff["lam"], float)
-        self.c_th = np.asarray(eff["C_th"], float)
-        self.t_amb = params.environment.ambient_C
+        self.thermal = ThermalStep.of(params, self.dt, conductance_scale)
+        self.n = self.thermal.lam.size
+        self.t_amb = self.thermal.ambient
         self.t_max = params.supply.max_temperature_C
         self.margin_K = float(margin_K)
-        self.p_max = params.max_power_W
-        self.decay = np.exp(-self.dt * self.lam / self.c_th)
-        self.temperatures = np.full(3, self.t_amb)
-        self.clipped = np.zeros(3, dtype=bool)
+        self.p_max = np.full(self.n, params.max_power_W)
+        self.temperatures = np.full(self.n, self.t_amb)
+        self.clipped = np.zeros(self.n, dtype=bool)
+        self.clip_count = 0
 
     def reset(self, temperatures: Any = None) -> None:
-        """Set the estimate (default: ambient) and clear the clip flags."""
+        """Set the estimate (default: ambient) and clear the clip flags and count."""
         if temperatures is None:
-            self.temperatures = np.full(3, self.t_amb)
+            self.temperatures = np.full(self.n, self.t_amb)
         else:
-            T = np.asarray(temperatures, float).reshape(3)
+            T = np.asarray(temperatures, float).reshape(self.n)
             if not np.all(np.isfinite(T)):
                 raise ValueError(f"ThermalGuard.reset: temperatures must be finite, got {T}")
-            self.temperatures = T.copy()
-        self.clipped = np.zeros(3, dtype=bool)
+            self.temperatures = np.maximum(T, self.t_amb)
+        self.clipped = np.zeros(self.n, dtype=bool)
+        self.clip_count = 0
+
+    def set_power_limits(self, upper_W: Any) -> None:
+        """Lower the per-channel power limit to what the plant can apply (W)."""
+        up = np.asarray(upper_W, float).reshape(self.n)
+        self.p_max = np.minimum(np.full(self.n, self.p_max), up)
 
     def limit(self) -> np.ndarray:
         """Largest power per channel (W) for the coming period, in ``[0, P_max]``."""
-        a = self.decay
-        room = (self.t_max - self.margin_K - self.t_amb) - (self.temperatures - self.t_amb) * a
-        cap = self.lam * room / (1.0 - a)
+        cap = self.thermal.power_bound(self.temperatures, self.t_max - self.margin_K)
         return np.clip(cap, 0.0, self.p_max)
 
     def predict(self, u: Any) -> np.ndarray:
         """Temperatures (°C) one period after holding ``u`` (W), without updating."""
-        u = np.asarray(u, float).reshape(3)
-        a = self.decay
-        return self.t_amb + (self.temperatures - self.t_amb) * a + u / self.lam * (1.0 - a)
+        return self.thermal.step(self.temperatures, np.asarray(u, float).reshape(self.n))
+
+    def filter(self, u: Any) -> np.ndarray:
+        """A safe version of the request (W): finite, in ``[0, min(P_max, bound)]``.
+
+        Does not advance the estimate: call :meth:`advance` with what the plant applied.
+        """
+        req = np.asarray(u, float).reshape(self.n)
+        finite = np.isfinite(req)
+        want = np.where(finite, req, 0.0)
+        safe = np.minimum(np.clip(want, 0.0, self.p_max), self.limit())
+        self.clipped = ~finite | (np.abs(safe - want) > 1e-12)
+        self.clip_count += int(self.clipped.sum())
+        return safe
+
+    def advance(self, u_applied: Any) -> np.ndarray:
+        """Advance the estimate by one period under the powers actually applied (W)."""
+        self.temperatures = self.predict(u_applied)
+        return self.temperatures
 
     def apply(self, u: Any) -> np.ndarray:
-        """Make a request safe, then advance the estimate with the power sent.
-
-        Parameters
-        ----------
-        u
-            Requested powers (W), 3 values; NaN/inf are replaced by 0.
-
-        Returns
-        -------
-        ndarray
-            The powers to send (W): finite, in ``[0, min(P_max, thermal bound)]``.
-        """
-        req = np.asarray(u, float).reshape(3)
-        safe = np.where(np.isfinite(req), req, 0.0)
-        safe = np.minimum(np.clip(safe, 0.0, self.p_max), self.limit())
-        self.clipped = ~np.isfinite(req) | (np.abs(safe - np.where(np.isfinite(req), req, 0.0))
-                                             > 1e-12)
-        self.temperatures = self.predict(safe)
+        """:meth:`filter` then :meth:`advance` with the filtered powers (a plant that
+        applies exactly what it is sent)."""
+        safe = self.filter(u)
+        self.advance(safe)
         return safe
 
     def __repr__(self) -> str:
+        tau = float(np.mean(self.thermal.time_constant_s))
         return (f"ThermalGuard(T_max={self.t_max:g} C, margin={self.margin_K:g} K, "
-                f"P_max={self.p_max:g} W, tau={math.fsum(self.c_th / self.lam) / 3:.1f} s)")
+                f"P_max={float(np.max(self.p_max)):g} W, tau={tau:.1f} s)")
+
+
+class ThermalMemoryError(ValueError):
+    """A thermal memory file is unreadable; the message names the file and the problem."""
+
+
+class ThermalMemory:
+    """The guard's last temperature estimate of a rig, persisted with its time.
+
+    :meth:`recall` returns the remembered temperatures cooled at zero power over the wall
+    time since they were saved, with the guard's (conservative) thermal model, and never
+    below ambient. Without a file (a rig never run) it returns ``None``: ambient.
+
+    Parameters
+    ----------
+    path
+        JSON file (written atomically).
+    clock
+        Wall clock in seconds (``time.time``; a test hook).
+    """
+
+    def __init__(self, path: str | Path, clock: Any = time.time) -> None:
+        self.path = Path(path)
+        self.clock = clock
+
+    def save(self, temperatures: Any) -> None:
+        """Remember ``temperatures`` (°C) as of now."""
+        T = [float(v) for v in np.asarray(temperatures, float).ravel()]
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_name(self.path.name + ".part")
+        tmp.write_text(json.dumps({"temperatures_C": T, "saved_at_s": float(self.clock())}))
+        os.replace(tmp, self.path)
+
+    def recall(self, guard: ThermalGuard) -> np.ndarray | None:
+        """The remembered estimate cooled to now (°C), or None if nothing is remembered."""
+        if not self.path.exists():
+            return None
+        try:
+            d = json.loads(self.path.read_text())
+            T = np.asarray(d["temperatures_C"], float)
+            saved = float(d["saved_at_s"])
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise ThermalMemoryError(f"{self.path}: unreadable thermal memory ({exc}); delete "
+                                     f"it only once the TCAs are at ambient") from None
+        if T.shape != (guard.n,) or not np.all(np.isfinite(T)):
+            raise ThermalMemoryError(f"{self.path}: expected {guard.n} finite temperatures, "
+                                     f"got {T.tolist()}")
+        elapsed = self.clock() - saved
+        if elapsed < 0:  # clock went back: assume no cooling at all (safe side)
+            elapsed = 0.0
+        return np.maximum(guard.thermal.cool(T, elapsed), guard.t_amb)

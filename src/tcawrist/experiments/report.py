@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from tcawrist.experiments import paper_data as pdata
-from tcawrist.experiments.tracking import LOADS_G
+from tcawrist.viz.report_figures import fig_bars, fig_series, fig_top, fig_validation
 
 __all__ = ["write_report", "improvements"]
 
@@ -51,130 +51,6 @@ def improvements(res: dict[str, dict], preset_prefix: str = "", loads=(0.0,), ai
     if not vals:
         return (math.nan,) * 4
     return tuple(float(v) for v in np.mean(vals, axis=0))
-
-
-def _fig_validation(res: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    runs = res["runs"]
-    fig, axes = plt.subplots(len(runs), 3, figsize=(12, 2.6 * len(runs)), squeeze=False)
-    for i, (name, r) in enumerate(runs.items()):
-        t = np.asarray(r["t"])
-        ax = axes[i]
-        ax[0].plot(t, np.degrees(r["theta_meas"]), "k", label="twin (measured)")
-        ax[0].plot(t, np.degrees(r["theta_pred"]), "r--", label="model")
-        ax[0].set_ylabel(f"{name}\nθ (°)")
-        # phi is undefined when straight: plot where both bend > 0.5°, on one branch
-        keep = ((np.asarray(r["theta_meas"]) > math.radians(0.5))
-                & (np.asarray(r["theta_pred"]) > math.radians(0.5)))
-        if keep.any():
-            pm = np.degrees(np.unwrap(np.asarray(r["phi_meas"])[keep]))
-            pp = np.degrees(np.unwrap(np.asarray(r["phi_pred"])[keep]))
-            pp += 360.0 * np.round((pm[0] - pp[0]) / 360.0)
-            ax[1].plot(t[keep], pm, "k")
-            ax[1].plot(t[keep], pp, "r--")
-        ax[1].set_ylabel("φ (°, unwrapped, θ > 0.5°)")
-        ax[2].plot(r["t_u"], r["u"])
-        ax[2].set_ylabel("P (W)")
-        for a in ax:
-            a.grid(alpha=0.3)
-        ax[0].legend(fontsize=7)
-    for a in axes[-1]:
-        a.set_xlabel("time (s)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-
-
-def _fig_series(runs: dict[str, dict], path: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(2, len(runs), figsize=(6 * len(runs), 5), squeeze=False)
-    for j, (name, r) in enumerate(runs.items()):
-        t = np.asarray(r["t"])
-        axes[0, j].plot(t, np.degrees(r["ref_theta"]), "k--", label="reference")
-        axes[0, j].plot(t, np.degrees(r["theta"]), "b", label="achieved")
-        axes[0, j].set_ylabel("θ (°)")
-        axes[0, j].set_title(name)
-        axes[0, j].legend(fontsize=8)
-        axes[1, j].plot(t, np.degrees(r["ref_phi"]), "k--")
-        axes[1, j].plot(t, np.degrees(r["phi"]), "b")
-        axes[1, j].set_ylabel("φ (°)")
-        axes[1, j].set_xlabel("time (s)")
-        for a in axes[:, j]:
-            a.grid(alpha=0.3)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-
-
-def _fig_top(res: dict, keys: list[tuple[str, str]], path: Path, title: str,
-             prefix: str = "") -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, len(keys), figsize=(5 * len(keys), 5), squeeze=False)
-    for ax, (traj, tag) in zip(axes[0], keys, strict=True):
-        for ctrl, style in (("nmpc", "b"), ("pid", "g")):
-            r = res.get(f"{prefix}{ctrl}-{traj}-{tag}" if tag else f"{prefix}{ctrl}-{traj}")
-            if not r:
-                continue
-            th, ph = np.degrees(r["theta"]), np.asarray(r["phi"])
-            ax.plot(th * np.cos(ph), th * np.sin(ph), style, lw=1, label=ctrl.upper())
-            rth, rph = np.degrees(r["ref_theta"]), np.asarray(r["ref_phi"])
-        ax.plot(rth * np.cos(rph), rth * np.sin(rph), "k--", lw=1, label="reference")
-        ax.set_aspect("equal")
-        ax.set_title(traj)
-        ax.set_xlabel("θ cos φ (°)")
-        ax.set_ylabel("θ sin φ (°)")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-
-
-def _fig_bars(res: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    groups = [(load, air) for air in (False, True) for load in LOADS_G
-              if f"pid-circle-{load:g}g-{'air' if air else 'still'}" in res]
-    fig, axes = plt.subplots(2, 2, figsize=(14, 8))
-    for ax, key, label in zip(axes.ravel(), _KEYS, ("RMSE θ (°)", "RMSE φ (°)", "ME θ (°)",
-                                                    "ME φ (°)"), strict=True):
-        xt, xl = [], []
-        x = 0
-        for load, air in groups:
-            tag = f"{load:g}g-{'air' if air else 'still'}"
-            for traj in TRAJ:
-                for k, (ctrl, color) in enumerate((("nmpc", "tab:blue"), ("pid", "tab:orange"))):
-                    r = res.get(f"{ctrl}-{traj}-{tag}")
-                    if r:
-                        ax.bar(x + 0.4 * k, r["metrics"][key], 0.4, color=color,
-                               label=ctrl.upper() if x == 0 else None)
-                xt.append(x + 0.2)
-                xl.append(f"{traj}\n{load:g} g{' air' if air else ''}")
-                x += 1
-        ax.set_xticks(xt, xl, fontsize=6)
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3, axis="y")
-    axes[0, 0].legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 
@@ -229,7 +105,7 @@ def write_report(res: dict[str, dict], out: Path, wall_s: float, quick: bool, jo
         md.append(_table(["", "θ RMSE", "θ MAE", "φ RMSE", "φ MAE", "θ amplitude (°)",
                           "θ RMSE %"], rows))
         nums["validation"] = {"rows": v["rows"], "pct": pct}
-        _fig_validation(v, figs / "sinmodelval.png")
+        fig_validation(v, figs / "sinmodelval.png")
         md.append("\n![sinmodelval](figures/sinmodelval.png)\n")
 
     # ------------------------------------------------------------------ workspace
@@ -242,7 +118,7 @@ def write_report(res: dict[str, dict], out: Path, wall_s: float, quick: bool, jo
                            _f(r["metrics"]["phi_rmse_deg"]), _f(r["T_max"], 1)]
                           for k, r in (("steps 0→50°", st), ("sweep 90→210° at 50°", sw))]))
         nums["workspace"] = {k: r["metrics"] for k, r in w["runs"].items()}
-        _fig_series(w["runs"], figs / "workspace.png", "workspace: θ steps and φ sweep")
+        fig_series(w["runs"], figs / "workspace.png", "workspace: θ steps and φ sweep")
         md.append("\n![workspace](figures/workspace.png)\n")
 
     # ------------------------------------------------------------------ bandwidth
@@ -302,9 +178,9 @@ def write_report(res: dict[str, dict], out: Path, wall_s: float, quick: bool, jo
               "estimate drift. The last row corrects the temperatures from the IMU (EKF).\n")
     nums["tracking"] = {k: {"metrics": r["metrics"], "T_max": r["T_max"], "u_max": r["u_max"]}
                         for k, r in res.items() if r.get("kind") == "track"}
-    _fig_top(res, [(t, "0g-still") for t in TRAJ], figs / "track_second_top.png",
+    fig_top(res, [(t, "0g-still") for t in TRAJ], figs / "track_second_top.png",
              "no load: reference vs achieved (top view)")
-    _fig_bars(res, figs / "windbarchart.png")
+    fig_bars(res, figs / "windbarchart.png")
     md.append("![track_second_top](figures/track_second_top.png)\n")
     md.append("![windbarchart](figures/windbarchart.png)\n")
 
@@ -330,7 +206,7 @@ def write_report(res: dict[str, dict], out: Path, wall_s: float, quick: bool, jo
     ]))
     nums["mini"] = {"improvement_theta_rmse": mi[0], "improvement_phi_rmse": mi[1],
                     "bandwidth_Hz": bw, "reach_deg": am.get("reach_full_circle_deg")}
-    _fig_top(res, [(t, "") for t in TRAJ], figs / "mini_top.png",
+    fig_top(res, [(t, "") for t in TRAJ], figs / "mini_top.png",
              "mini wrist: reference vs achieved (top view)", prefix="mini-")
     md.append("\n![mini_top](figures/mini_top.png)\n")
 

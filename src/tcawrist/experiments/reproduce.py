@@ -38,7 +38,8 @@ def plan(quick: bool = False) -> list[Task]:
     from tcawrist.experiments.tracking import Case, matrix_cases
 
     tasks = [Task("audit", f"audit-{p}", {"preset": p}) for p in ("paper", MAIN_PRESET, "mini")]
-    tasks.append(Task("validation", "validation", {"preset": MAIN_PRESET, "quick": quick}))
+    tasks.append(Task("validation", "validation", {"preset": MAIN_PRESET, "quick": quick,
+                                                   "fit_record": "calibrated_fit.json"}))
     tasks.append(Task("workspace", "workspace", {"preset": MAIN_PRESET}))
     for ctrl in ("nmpc", "pid"):
         tasks.append(Task("bandwidth", f"bandwidth-{ctrl}",
@@ -47,17 +48,17 @@ def plan(quick: bool = False) -> list[Task]:
     cycles = 0.5 if quick else 1.0
     for case in matrix_cases(loads_g=loads):
         tasks.append(Task("track", case.key, {"preset": MAIN_PRESET, "case": case,
-                                              "cycles": cycles}))
+                                              "cycles": cycles, "family": "calibrated"}))
     # beyond the paper: the NMPC with the EKF temperature estimate, in airflow
     for case in matrix_cases(controllers=("nmpc-ekf",), loads_g=loads):
         if case.airflow:
             tasks.append(Task("track", case.key, {"preset": MAIN_PRESET, "case": case,
-                                                  "cycles": cycles}))
+                                                  "cycles": cycles, "family": "calibrated"}))
     for ctrl in ("nmpc", "pid"):
         for traj, period in (("circle", 60.0), ("square", 60.0), ("star", 120.0)):
             tasks.append(Task("track", f"mini-{ctrl}-{traj}",
                               {"preset": "mini", "case": Case(ctrl, traj, period_s=period),
-                               "cycles": cycles}))
+                               "cycles": cycles, "family": "calibrated"}))
         tasks.append(Task("bandwidth", f"mini-bandwidth-{ctrl}",
                           {"preset": "mini", "controller": ctrl, "quick": True}))
     return tasks
@@ -77,7 +78,8 @@ def _closed_loop_data(res: Any) -> dict[str, Any]:
             "ref_theta": _decimate(ref[:, 0]), "ref_phi": _decimate(ref[:, 1]),
             "T_max": float(np.max(res.x[:, 4:7])), "u_max": float(np.max(res.u)),
             "metrics": res.metrics_from(t0).to_dict(), "lead_in_s": t0,
-            "events": len(res.events),
+            "events": len(res.events), "fallbacks": res.fallbacks,
+            "guard_clips": res.guard_clips,
             "not_ok_steps": int(sum(1 for s in res.status if s.value not in ("ok", "open_loop"))),
             "solve_ms_median": float(np.median(res.solve_time_s) * 1e3)}
 
@@ -92,9 +94,11 @@ def run_task(task: Task, out: Path | None = None) -> dict[str, Any]:
 
         data["audit"] = audit(tp.load(a["preset"])).as_dict()
     elif task.kind == "validation":
+        from tcawrist.experiments.common import fitted_sine_peak
         from tcawrist.experiments.validation import run_validation
 
-        rows, runs = run_validation(tp.load(a["preset"]), quick=a["quick"])
+        rows, runs = run_validation(tp.load(a["preset"]), quick=a["quick"],
+                                    sine_peak_W=fitted_sine_peak(a["fit_record"]))
         data["rows"] = [r.__dict__ for r in rows]
         data["runs"] = {k: {"t": _decimate(m.t), "theta_meas": _decimate(m.theta),
                             "theta_pred": _decimate(p.theta), "phi_meas": _decimate(m.phi),
@@ -121,7 +125,7 @@ def run_task(task: Task, out: Path | None = None) -> dict[str, Any]:
     elif task.kind == "track":
         from tcawrist.experiments.tracking import run_case
 
-        res = run_case(tp.load(a["preset"]), a["case"], cycles=a["cycles"])
+        res = run_case(tp.load(a["preset"]), a["case"], a["family"], cycles=a["cycles"])
         data.update(_closed_loop_data(res))
         data["case"] = a["case"].__dict__
         if out is not None:

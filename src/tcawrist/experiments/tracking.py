@@ -20,51 +20,45 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-import numpy as np
-
-from tcawrist.control.loop import ClosedLoopResult, run_closed_loop, settled_rest_state
-from tcawrist.control.references import Trajectory, make_reference
-from tcawrist.experiments.common import make_controller, make_plant, twin_of
+from tcawrist.control.loop import ClosedLoopResult
+from tcawrist.experiments.scenario import ControllerKind, LeadIn, Scenario
 from tcawrist.params import WristParams
 
-__all__ = ["Case", "LeadIn", "TRACK_SIZES", "track_reference", "run_case", "matrix_cases",
-           "bandwidth_search", "workspace_runs", "LOADS_G"]
+__all__ = ["Case", "LeadIn", "TRACK_SIZES", "SizeFamily", "track_options", "run_case",
+           "matrix_cases", "bandwidth_search", "workspace_runs", "LOADS_G", "CASE_CONTROLLERS"]
 
-#: Top-view sizes (deg) of the tracking references per preset family: the paper gives none.
+
+class SizeFamily:
+    """Families of reference sizes (the paper gives none): chosen explicitly by a caller."""
+
+    PAPER = "paper"
+    CALIBRATED = "calibrated"
+
+
+#: Top-view sizes (deg) of the tracking references per size family: the paper gives none.
 #: `paper`: what its parameters can follow at these periods (docs/control.md); `calibrated`:
 #: a third to a half of its 52° reach, inside its frequency limits at 60/90 s.
 TRACK_SIZES: dict[str, dict[str, dict[str, float]]] = {
-    "paper": {"circle": {"radius_deg": 3.0}, "square": {"side_deg": 5.0},
-              "star": {"outer_deg": 4.0, "inner_deg": 1.6}},
-    "calibrated": {"circle": {"radius_deg": 20.0}, "square": {"side_deg": 30.0},
-                   "star": {"outer_deg": 25.0, "inner_deg": 10.0}},
+    SizeFamily.PAPER: {"circle": {"radius_deg": 3.0}, "square": {"side_deg": 5.0},
+                       "star": {"outer_deg": 4.0, "inner_deg": 1.6}},
+    SizeFamily.CALIBRATED: {"circle": {"radius_deg": 20.0}, "square": {"side_deg": 30.0},
+                            "star": {"outer_deg": 25.0, "inner_deg": 10.0}},
 }
 PERIODS_S = {"circle": 60.0, "square": 60.0, "star": 90.0}
 LEAD_IN_S = 30.0
+#: The reproduction's controller labels and what runs under each.
+CASE_CONTROLLERS: dict[str, ControllerKind] = {
+    "nmpc": ControllerKind.NMPC_PAPER, "pid": ControllerKind.PID_PAPER,
+    "nmpc-ekf": ControllerKind.NMPC_EKF}
 
 
-@dataclass(frozen=True)
-class LeadIn:
-    """A trajectory preceded by ``hold_s`` seconds at its initial pose."""
-
-    inner: Trajectory
-    hold_s: float = LEAD_IN_S
-
-    @property
-    def duration(self) -> float:
-        """Hold plus the inner trajectory (s)."""
-        return self.hold_s + self.inner.duration
-
-    def at(self, t):  # noqa: ANN001, ANN201
-        """Reference at ``t`` (rad): the inner trajectory at ``max(t - hold_s, 0)``."""
-        return self.inner.at(np.maximum(np.asarray(t, float) - self.hold_s, 0.0))
 LOADS_G = (0.0, 50.0, 150.0)
 AIRFLOW_WIND_FACTOR = 1.5
 
 
 @dataclass(frozen=True)
 class Case:
-    """One closed-loop tracking run."""
+    """One closed-loop tracking run of the reproduction's matrix."""
 
     controller: str
     trajectory: str
@@ -79,37 +73,29 @@ class Case:
         return f"{self.controller}-{self.trajectory}-{self.load_g:g}g-{air}"
 
 
-def track_reference(family: str, name: str, period_s: float | None = None,
-                    cycles: float = 1.0) -> Trajectory:
-    """The tracking reference of a preset family (``paper`` or ``calibrated``)."""
-    sizes = TRACK_SIZES["calibrated" if family.startswith("calibrated") or
-                        family.startswith("mini") else "paper"][name]
+def track_options(family: str, name: str, period_s: float | None = None
+                  ) -> tuple[tuple[str, float], ...]:
+    """Reference options of the tracking reference ``name`` in a size family."""
+    sizes = TRACK_SIZES[family][name]
     period = PERIODS_S[name] if period_s is None else period_s
-    return make_reference(name, period_s=period, cycles=cycles, **sizes)
+    return tuple(sizes.items()) + (("period_s", float(period)),)
 
 
-def _case_params(p: WristParams, load_g: float, airflow: bool) -> tuple[WristParams,
-                                                                        WristParams]:
-    model = p.replace(mass={"payload_kg": load_g * 1e-3})
-    if load_g >= 150:
-        model = model.replace(tca={"count_per_side": 2})
-    plant = twin_of(model)
-    if airflow:
-        plant = plant.replace(environment={"wind_factor": AIRFLOW_WIND_FACTOR})
-    return model, plant
+def case_scenario(p: WristParams, case: Case, family: str, cycles: float = 1.0,
+                  seed: int = 0) -> Scenario:
+    """The scenario of one matrix case on preset ``p``."""
+    return Scenario(model=p, controller=CASE_CONTROLLERS[case.controller],
+                    trajectory=case.trajectory,
+                    trajectory_options=track_options(family, case.trajectory, case.period_s),
+                    load_kg=case.load_g * 1e-3,
+                    wind_factor=AIRFLOW_WIND_FACTOR if case.airflow else 1.0,
+                    lead_in_s=LEAD_IN_S, cycles=cycles, seed=seed)
 
 
-def run_case(p: WristParams, case: Case, cycles: float = 1.0, seed: int = 0,
-             settle_s: float = 0.0) -> ClosedLoopResult:
-    """Run one case on preset ``p``; metrics exclude the first ``settle_s`` seconds."""
-    model_p, plant_p = _case_params(p, case.load_g, case.airflow)
-    ref = track_reference(p.name, case.trajectory, case.period_s, cycles)
-    plant = make_plant(plant_p, seed=seed)
-    ctrl = make_controller(case.controller, model_p)
-    lead = LeadIn(ref)
-    res = run_closed_loop(ctrl, plant, lead, lead.duration, x0=settled_rest_state(plant.model))
-    res.meta["metrics_from_s"] = lead.hold_s
-    return res
+def run_case(p: WristParams, case: Case, family: str, cycles: float = 1.0,
+             seed: int = 0) -> ClosedLoopResult:
+    """Run one case on preset ``p``; metrics exclude the lead-in (``meta["metrics_from_s"]``)."""
+    return case_scenario(p, case, family, cycles, seed).run().result
 
 
 def matrix_cases(controllers: Iterable[str] = ("nmpc", "pid"),
@@ -128,20 +114,17 @@ def bandwidth_search(p: WristParams, controller: str = "nmpc", theta_deg: float 
     ``tolerance_frac * theta`` (20 % of 15° = 3°), the criterion of
     :func:`tcawrist.analysis.audit.circle_frequency_limit_within`, so that the two compare
     (a controller cannot beat that physical limit). Each run holds the circle's first pose
-    for the lead-in. Bisection in log-frequency; returns the frequency and the
-    trials
+    for the lead-in. Bisection in log-frequency; returns the frequency and the trials
     ``[(f, max_error_deg, ok), ...]``.
     """
-    model_p, plant_p = _case_params(p, 0.0, False)
     trials = []
 
     def ok(f: float) -> bool:
-        ref = LeadIn(make_reference("bandwidth", theta_deg=theta_deg, frequency_hz=f,
-                                    cycles=cycles))
-        plant = make_plant(plant_p)
-        res = run_closed_loop(make_controller(controller, model_p), plant, ref, ref.duration,
-                              x0=settled_rest_state(plant.model))
-        m = res.metrics_from(ref.hold_s + (cycles - 1) / f)
+        sc = Scenario(model=p, controller=CASE_CONTROLLERS[controller], trajectory="bandwidth",
+                      trajectory_options=(("theta_deg", theta_deg), ("frequency_hz", f),
+                                          ("cycles", cycles)), lead_in_s=LEAD_IN_S)
+        res = sc.run().result
+        m = res.metrics_from(LEAD_IN_S + (cycles - 1) / f)
         err = math.degrees(m.topview_me)
         good = err <= tolerance_frac * theta_deg
         trials.append((f, err, good))
@@ -158,15 +141,10 @@ def bandwidth_search(p: WristParams, controller: str = "nmpc", theta_deg: float 
 
 def workspace_runs(p: WristParams, controller: str = "nmpc") -> dict[str, ClosedLoopResult]:
     """Figs. "workspace"/"workspace2": theta steps 0-50° at phi = 90°, then the phi sweep."""
-    model_p, plant_p = _case_params(p, 0.0, False)
     out = {}
     for name in ("steps", "sweep"):
-        ref = make_reference(name)
         hold = 0.0 if name == "steps" else LEAD_IN_S  # the sweep starts at 50°: go there first
-        lead = LeadIn(ref, hold)
-        plant = make_plant(plant_p)
-        res = run_closed_loop(make_controller(controller, model_p), plant, lead, lead.duration,
-                              x0=settled_rest_state(plant.model))
-        res.meta["metrics_from_s"] = hold
-        out[name] = res
+        sc = Scenario(model=p, controller=CASE_CONTROLLERS[controller], trajectory=name,
+                      lead_in_s=hold)
+        out[name] = sc.run().result
     return out

@@ -19,11 +19,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from tcawrist.control.metrics import wrap_angle
-from tcawrist.experiments.common import exp_sine_peak, twin_of
+from tcawrist.experiments.common import EXP_SINE_PEAK_W, twin_of
 from tcawrist.model import WristModel
 from tcawrist.params import WristParams
 from tcawrist.sim import SimResult, simulate
-from tcawrist.sim.experiments import OpenLoopInput
+from tcawrist.sim.inputs import OpenLoopInput
 
 __all__ = ["EXPERIMENTS", "ValidationRow", "run_validation"]
 
@@ -71,11 +71,13 @@ def _row(name: str, meas: SimResult, pred: SimResult, multi: bool) -> Validation
 
 def run_validation(model_params: WristParams, plant_params: WristParams | None = None,
                    names: tuple[str, ...] = tuple(EXPERIMENTS), quick: bool = False,
+                   sine_peak_W: float = EXP_SINE_PEAK_W,
                    ) -> tuple[list[ValidationRow], dict[str, tuple[SimResult, SimResult]]]:
-    """Run EXP#1-#4; return the rows and the (measured, predicted) runs."""
+    """Run EXP#1-#4 with sines of peak ``sine_peak_W`` (W); return the rows and the
+    (measured, predicted) runs."""
     plant_params = plant_params or twin_of(model_params)
     model, plant = WristModel(model_params), WristModel(plant_params)
-    peak = exp_sine_peak(model_params)
+    peak = float(sine_peak_W)
     rows, runs = [], {}
     for name in names:
         tcas, f, dur = EXPERIMENTS[name]

@@ -6,11 +6,13 @@ on close. A run that dies (exception, power cut, killed process) therefore leave
 that is complete up to the last flushed period, with at most one half-written last line,
 which :func:`tcawrist.sim.read_log` drops.
 
-Columns: those of :data:`tcawrist.sim.result.COLUMNS` (angles in degrees, W, °C, s), then
-:data:`RIG_EXTRA_COLUMNS` (reference, requested powers, controller status, timing, link
-health). On the rig the pose columns hold the *measured* pose, the velocity columns are
-NaN and the temperature columns hold the host-side thermal estimate of the
-:class:`~tcawrist.control.safety.ThermalGuard` (the TCA temperature is not measured).
+Columns: the closed-loop log schema of :func:`tcawrist.sim.result.log_columns` without
+the true state (a rig does not know it): measured pose, reference, applied and requested
+powers, the guard's temperature *estimate* (``T1_est_C`` ...), controller status, then
+:data:`~tcawrist.hardware.rig.RIG_TELEMETRY_COLUMNS` (timing, link health).
+
+A log is never overwritten: opening a path that exists raises :class:`RunLogExistsError`
+unless ``overwrite=True``.
 """
 
 from __future__ import annotations
@@ -24,27 +26,18 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
-from tcawrist.sim.result import COLUMNS
+from tcawrist.hardware.rig import RIG_TELEMETRY_COLUMNS
+from tcawrist.sim.result import log_columns
 
-__all__ = ["RIG_EXTRA_COLUMNS", "RIG_COLUMNS", "RunLog"]
+__all__ = ["RIG_COLUMNS", "RunLog", "RunLogExistsError"]
 
-#: Rig-specific columns after the simulation columns.
-RIG_EXTRA_COLUMNS: tuple[str, ...] = (
-    "ref_theta_deg", "ref_phi_deg",
-    "P1_req_W", "P2_req_W", "P3_req_W",
-    "status_code",        # tcawrist.control.loop.STATUS_CODES; -1 = run ended (final row)
-    "solve_time_s",       # reported by the controller
-    "call_time_s",        # wall time of the controller call
-    "period_s",           # wall time since the previous sample (nominal: dt / time_scale)
-    "late_s",             # wake-up time minus the period boundary (wall)
-    "imu_age_s",          # age of the pose used: device IMU age + host telemetry age
-    "faults",             # firmware fault bits of the latest telemetry
-    "frames_lost",        # device frames lost so far (sequence gaps)
-    "frames_rejected",    # host-side rejected frames so far (CRC, framing, ...)
-    "deadline_misses",    # periods missed so far
-)
+
+class RunLogExistsError(FileExistsError):
+    """The log file exists already (an earlier run's data is never overwritten)."""
+
+
 #: All columns of a rig log, in file order.
-RIG_COLUMNS: tuple[str, ...] = tuple(name for name, _ in COLUMNS) + RIG_EXTRA_COLUMNS
+RIG_COLUMNS: tuple[str, ...] = log_columns(1, 3, False, RIG_TELEMETRY_COLUMNS)
 
 
 def _fmt(v: Any) -> str:
@@ -70,10 +63,16 @@ class RunLog:
         :meth:`update_meta` and on close).
     fsync_interval_s
         Largest wall time between two ``os.fsync`` calls (s).
+    overwrite
+        Replace an existing file (default: refuse with :class:`RunLogExistsError`).
+
+    The log is a loop observer: :meth:`on_period` appends a row, :meth:`on_end` the final
+    row (zero power, ``status_code = -1``) and the run's outcome in the sidecar.
     """
 
     def __init__(self, path: str | Path, columns: Sequence[str] = RIG_COLUMNS,
-                 meta: Mapping[str, Any] | None = None, fsync_interval_s: float = 1.0) -> None:
+                 meta: Mapping[str, Any] | None = None, fsync_interval_s: float = 1.0,
+                 overwrite: bool = False) -> None:
         self.path = Path(path)
         if self.path.suffix != ".csv":
             raise ValueError(f"{self.path}: a run log is a .csv file")
@@ -84,7 +83,12 @@ class RunLog:
         self.fsync_interval_s = float(fsync_interval_s)
         self.rows = 0
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = self.path.open("w", newline="")
+        try:
+            self._fh = self.path.open("w" if overwrite else "x", newline="")
+        except FileExistsError:
+            raise RunLogExistsError(f"{self.path} exists: an earlier run's log is never "
+                                    f"overwritten; choose another --out (or --overwrite)"
+                                    ) from None
         self._fh.write(",".join(self.columns) + "\n")
         self._sync()
         self._write_meta()
@@ -123,6 +127,20 @@ class RunLog:
         if time.monotonic() - self._last_sync >= self.fsync_interval_s:
             os.fsync(self._fh.fileno())
             self._last_sync = time.monotonic()
+
+    def on_period(self, row: Mapping[str, Any]) -> None:
+        """Loop observer: append the period's row."""
+        self.write(row)
+
+    def on_end(self, result: Any) -> None:
+        """Loop observer: the final row and the run's outcome."""
+        if self._fh.closed:
+            return
+        cols = result.columns()
+        self.write({c: float(v[-1]) for c, v in cols.items() if c in self.columns})
+        self.update_meta(stop_reason=result.stop_reason, rows=self.rows,
+                         guard_clips=result.guard_clips, fallbacks=result.fallbacks,
+                         **result.diagnostics)
 
     def update_meta(self, **items: Any) -> None:
         """Add to the run description and rewrite the sidecar file."""

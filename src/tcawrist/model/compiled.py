@@ -19,8 +19,9 @@ import tempfile
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 
-__all__ = ["cache_dir", "compile_functions", "compiler_available"]
+__all__ = ["cache_dir", "compile_functions", "compiler_available", "BufferedFunction"]
 
 log = logging.getLogger(__name__)
 _warned = False
@@ -92,3 +93,46 @@ def compile_functions(name: str, functions: list[ca.Function],
                 return {f.name(): f for f in functions}
             os.replace(part, lib)  # atomic: concurrent processes never load a partial file
     return {f.name(): ca.external(f.name(), str(lib)) for f in functions}
+
+
+class BufferedFunction:
+    """Calls a CasADi function through preallocated numpy buffers (no conversions).
+
+    CasADi's Python call converts every argument and result (~20 µs each call); this
+    binds the inputs and outputs to fixed arrays once, so a call costs the evaluation
+    plus ~1 µs.
+
+    Parameters
+    ----------
+    f
+        The function (dense inputs and outputs).
+    """
+
+    def __init__(self, f: ca.Function) -> None:
+        self.f = f
+        self.inputs = [np.zeros(f.sparsity_in(i).shape, order="F") for i in range(f.n_in())]
+        self.outputs = [np.zeros(f.sparsity_out(i).shape, order="F")
+                        for i in range(f.n_out())]
+        self._buf, self._eval = f.buffer()
+        # views of the arrays above (never copies: they share the arrays' memory); empty
+        # arguments stay unset (CasADi reads NULL as zeros)
+        self._views = [a.reshape(-1, order="F") for a in self.inputs + self.outputs]
+        for i, v in enumerate(self._views[:len(self.inputs)]):
+            if v.size:
+                self._buf.set_arg(i, memoryview(v))
+        for i, v in enumerate(self._views[len(self.inputs):]):
+            if v.size:
+                self._buf.set_res(i, memoryview(v))
+        #: evaluate with the current contents of ``inputs`` (no copies)
+        self.evaluate = self._eval
+
+    def stats(self) -> dict:
+        """Statistics of the last evaluation (solvers: ``success``, ``iter_count``...)."""
+        return self._buf.stats()
+
+    def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
+        """Evaluate; returns the (reused) output arrays: copy them to keep them."""
+        for dst, src in zip(self.inputs, args, strict=True):
+            dst[...] = np.reshape(src, dst.shape, order="F")
+        self._eval()
+        return self.outputs

@@ -23,6 +23,8 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "top_view",
+    "from_top_view",
     "TCA_ANGLES_RAD",
     "tilt_from_pose",
     "pose_from_tilt",
@@ -119,3 +121,23 @@ def length_jacobian(r: float, theta: Any, phi: Any) -> np.ndarray:
 def tilt_jacobian(r: float) -> np.ndarray:
     """``dL/d(tx, ty)``: constant, ``-2 r [cos a_i, sin a_i]``, shape (3, 2) (m)."""
     return -2 * r * np.stack([_COS, _SIN], axis=-1)
+
+
+def top_view(theta: Any, phi: Any) -> np.ndarray:
+    """Top-view point ``theta (cos phi, sin phi)`` (rad) of poses (rad), last axis 2.
+
+    The one definition of the top view: regular at ``theta = 0`` (where ``phi`` is
+    undefined) and without a wrap at ``phi = 0``; tracking errors, the NMPC's output and
+    the IMU error model are all written in it.
+    """
+    theta, phi = np.asarray(theta, float), np.asarray(phi, float)
+    return np.stack([theta * np.cos(phi), theta * np.sin(phi)], axis=-1)
+
+
+def from_top_view(x: Any, y: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse of :func:`top_view`: ``theta >= 0``, ``phi`` in ``[0, 2 pi)`` (0 at the centre)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    theta = np.hypot(x, y)
+    phi = np.mod(np.arctan2(y, x), 2 * np.pi)
+    phi = np.where((theta == 0) | (phi >= 2 * np.pi), 0.0, phi)
+    return theta, phi

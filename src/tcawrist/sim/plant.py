@@ -1,36 +1,21 @@
 """Plants: what a controller acts on. `SimulatedPlant` is the digital twin in simulation.
 
-Every plant offers the same small interface (the hardware link in
-:mod:`tcawrist.hardware` implements it too): ``reset(x0)``, ``step(u) -> (theta, phi)``
-(apply the powers for one control period, then read the IMU) and ``dt``.
+Every plant offers the interface of :mod:`tcawrist.interfaces` (the rig in
+:mod:`tcawrist.hardware.rig` implements it too): ``spec``, ``reset(x0)``, ``apply(u)``
+(returns the powers actually applied), ``advance()`` (returns the measurement at the end
+of the period) and ``t``.
 """
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
-
 import numpy as np
 
+from tcawrist.interfaces import Plant, PlantSpec
 from tcawrist.model.wrist import WristModel
 from tcawrist.sim.integrators import IntervalIntegrator, Method
 from tcawrist.sim.sensors import ImuModel, ImuSensor
 
 __all__ = ["Plant", "SimulatedPlant"]
-
-
-@runtime_checkable
-class Plant(Protocol):
-    """The plant-facing interface shared by simulation and hardware."""
-
-    dt: float
-
-    def reset(self, x0: np.ndarray | None = None) -> tuple[float, float]:
-        """Start a run; return the first measurement ``(theta, phi)`` (rad)."""
-        ...
-
-    def step(self, u: np.ndarray) -> tuple[float, float]:
-        """Apply powers ``u`` (W) for one period; return the measurement at its end."""
-        ...
 
 
 class SimulatedPlant:
@@ -49,39 +34,60 @@ class SimulatedPlant:
         IMU error model (default: perfect).
     seed
         Seed of the IMU noise.
+    max_power_W
+        Largest power a channel applies (W; default: the supply's ``P_max = V^2 / R``);
+        e.g. a duty cap below 100 %.
     """
 
     def __init__(self, model: WristModel, dt: float = 0.1, method: Method | str = "adaptive",
-                 substeps: int = 20, imu: ImuModel | None = None, seed: int = 0) -> None:
+                 substeps: int = 20, imu: ImuModel | None = None, seed: int = 0,
+                 max_power_W: float | None = None) -> None:
         self.model, self.dt = model, float(dt)
         self.integrator = IntervalIntegrator(model, dt, method, substeps)
         self.sensor = ImuSensor(imu, seed)
         self.seed = seed
+        p_max = model.params.max_power_W if max_power_W is None else float(max_power_W)
+        self.spec = PlantSpec(dt=self.dt, n_modules=1, n_channels=3, max_power_W=p_max)
+        self._p_max = self.spec.max_power_W
         self.t = 0.0
         self._xi = model.to_internal(model.rest_state())
+        self._u = np.zeros(3)
 
     @property
     def state(self) -> np.ndarray:
         """True polar state ``[theta, phi, dtheta, dphi, T1, T2, T3]``."""
         return self.model.to_polar(self._xi)
 
-    def reset(self, x0: np.ndarray | None = None) -> tuple[float, float]:
+    def _measure(self) -> np.ndarray:
+        x = self.state
+        return np.asarray(self.sensor.measure(float(x[0]), float(x[1])))
+
+    def reset(self, x0: np.ndarray | None = None) -> np.ndarray:
         """Set the true state (default: at rest, straight, ambient) and the clock to 0."""
         x0 = self.model.rest_state() if x0 is None else np.asarray(x0, dtype=float)
         if x0.shape != (7,):
             raise ValueError(f"x0 must have 7 entries, got shape {x0.shape}")
         self._xi = self.model.to_internal(x0)
         self.t = 0.0
+        self._u = np.zeros(3)
         self.sensor.reset(self.seed)
-        x = self.state
-        return self.sensor.measure(float(x[0]), float(x[1]))
+        return self._measure()
 
-    def step(self, u: np.ndarray) -> tuple[float, float]:
-        """Hold ``u`` (W) for one period; return the IMU reading at its end."""
+    def apply(self, u: np.ndarray) -> np.ndarray:
+        """Hold ``u`` (W) over the coming period; returns it clipped to ``[0, P_max]``."""
         u = np.asarray(u, dtype=float)
         if u.shape != (3,) or not np.all(np.isfinite(u)):
             raise ValueError(f"u must be 3 finite powers in W, got {u!r}")
-        self._xi = self.integrator.step(self._xi, u)
+        self._u = np.minimum(np.maximum(u, 0.0), self._p_max)
+        return self._u.copy()
+
+    def advance(self) -> np.ndarray:
+        """Integrate one period under the applied powers; return the IMU reading at its end."""
+        self._xi = self.integrator.step(self._xi, self._u)
         self.t += self.dt
-        x = self.state
-        return self.sensor.measure(float(x[0]), float(x[1]))
+        return self._measure()
+
+    def step(self, u: np.ndarray) -> np.ndarray:
+        """:meth:`apply` then :meth:`advance`."""
+        self.apply(u)
+        return self.advance()

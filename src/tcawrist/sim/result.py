@@ -1,8 +1,22 @@
-"""Labelled simulation results and their logs (CSV or Parquet).
+"""Labelled simulation results and their logs (CSV or Parquet): the one log schema.
 
 A log has one row per control instant ``t_k = k dt``: the state at ``t_k`` and the powers
 applied from ``t_k`` on. Columns carry their unit; angles are written in degrees (the
-user-facing edge) and read back to radians.
+user-facing edge) and read back to radians. Each quantity has its own column, so a log
+says what it measured (docs/architecture.md, "The log schema"):
+
+* **true state** (simulation only): ``theta_deg, phi_deg, dtheta_deg_s, dphi_deg_s``,
+  ``T1_C ...`` — a rig log has none of these columns;
+* **measured**: ``meas_theta_deg, meas_phi_deg`` (the IMU; ``meas_theta2_deg`` ... for
+  several modules);
+* **estimated**: ``T1_est_C ...`` (the host guard's thermal model);
+* **commanded**: ``ref_theta_deg, ref_phi_deg``, ``P1_W ...`` (applied powers),
+  ``P1_req_W ...`` (requested by the controller), ``status_code``, ``solve_time_s``,
+  ``call_time_s``, then the plant's own columns (rig timing and link health).
+
+:func:`read_log` returns the true state where the log has it, else the measured pose
+with NaN temperatures and ``meta["pose_source"] = "measured"``: an estimate is never read
+as a measurement.
 """
 
 from __future__ import annotations
@@ -16,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SimResult", "LogError", "COLUMNS", "read_log", "write_columns"]
+__all__ = ["SimResult", "LogError", "COLUMNS", "read_log", "write_columns", "log_columns"]
 
 #: Log columns and their factor from SI (rad, W, °C) to the file unit.
 COLUMNS: tuple[tuple[str, float], ...] = (
@@ -29,6 +43,24 @@ COLUMNS: tuple[tuple[str, float], ...] = (
     ("P1_W", 1.0), ("P2_W", 1.0), ("P3_W", 1.0),
 )
 REQUIRED = ("t_s", "theta_deg", "phi_deg", "P1_W", "P2_W", "P3_W")
+
+
+def log_columns(n_modules: int = 1, n_channels: int = 3, true_state: bool = True,
+                extra: tuple[str, ...] = ()) -> tuple[str, ...]:
+    """Column names of a closed-loop log, in file order (see the module docstring)."""
+    cols = ["t_s"]
+    if true_state:
+        cols += ["theta_deg", "phi_deg", "dtheta_deg_s", "dphi_deg_s"]
+        cols += [f"T{i + 1}_C" for i in range(n_channels)]
+    for m in range(n_modules):
+        sfx = "" if n_modules == 1 else str(m + 1)
+        cols += [f"meas_theta{sfx}_deg", f"meas_phi{sfx}_deg"]
+    cols += ["ref_theta_deg", "ref_phi_deg"]
+    cols += [f"P{i + 1}_W" for i in range(n_channels)]
+    cols += [f"P{i + 1}_req_W" for i in range(n_channels)]
+    cols += [f"T{i + 1}_est_C" for i in range(n_channels)]
+    cols += ["status_code", "solve_time_s", "call_time_s"]
+    return tuple(cols) + tuple(extra)
 
 
 class LogError(ValueError):
@@ -127,6 +159,15 @@ def write_columns(cols: Mapping[str, np.ndarray], path: str | Path,
 
 
 def _from_columns(cols: Mapping[str, np.ndarray], source: str) -> SimResult:
+    pose_source = "true"
+    if "theta_deg" not in cols and "meas_theta_deg" in cols and "meas_phi_deg" in cols:
+        # a log without the true state (a rig run): the pose is what the IMU measured; the
+        # temperatures are unmeasured (the T*_est_C columns are estimates, never read here)
+        cols = dict(cols)
+        cols["theta_deg"], cols["phi_deg"] = cols["meas_theta_deg"], cols["meas_phi_deg"]
+        for name in ("dtheta_deg_s", "dphi_deg_s", "T1_C", "T2_C", "T3_C"):
+            cols.pop(name, None)
+        pose_source = "measured"
     missing = [c for c in REQUIRED if c not in cols]
     if missing:
         raise LogError(f"{source}: missing column(s) {', '.join(missing)}")
@@ -149,7 +190,7 @@ def _from_columns(cols: Mapping[str, np.ndarray], source: str) -> SimResult:
                        f"(t = {t[row - 1]:g} s then {t[row]:g} s)")
     x = np.column_stack([full[c] for c, _ in COLUMNS[1:8]])
     u = np.column_stack([full[c] for c, _ in COLUMNS[8:]])
-    return SimResult(t, x, u, {"source": source})
+    return SimResult(t, x, u, {"source": source, "pose_source": pose_source})
 
 
 def read_log(path: str | Path) -> SimResult:

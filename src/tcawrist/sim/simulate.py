@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from contextlib import nullcontext
 from typing import Any
 
 import numpy as np
@@ -44,7 +43,7 @@ def _chunks(n: int, size: int) -> Iterator[tuple[int, int]]:
 
 def simulate(model_or_plant: WristModel | SimulatedPlant, inputs: Inputs, duration: float,
              x0: np.ndarray | None = None, dt: float = 0.1, method: Method | str | None = None,
-             progress: bool = False) -> SimResult:
+             on_progress: Callable[[float, float], None] | None = None) -> SimResult:
     """Simulate the wrist open loop with zero-order-hold inputs.
 
     Parameters
@@ -63,8 +62,8 @@ def simulate(model_or_plant: WristModel | SimulatedPlant, inputs: Inputs, durati
         Control period (s); ignored for a plant (its own ``dt`` is used).
     method
         ``"adaptive"`` (CVODES) or ``"rk4"``.
-    progress
-        Show a progress bar.
+    on_progress
+        Called with ``(t simulated, duration)`` (s) after each chunk of periods.
 
     Returns
     -------
@@ -89,18 +88,11 @@ def simulate(model_or_plant: WristModel | SimulatedPlant, inputs: Inputs, durati
     xi = model.to_internal(x0)
     chunk = 250
     out = [xi[None, :]]
-    bar: Any = nullcontext()
-    if progress:
-        from tcawrist.cli.progress import make_progress
-
-        bar = make_progress()
-    with bar as pb:
-        task = pb.add_task("simulating", total=n * dt) if progress else None
-        for a, b in _chunks(n, chunk):
-            X = integ.run(out[-1][-1], U[a:b])
-            out.append(X)
-            if progress:
-                pb.update(task, completed=b * dt)
+    for a, b in _chunks(n, chunk):
+        X = integ.run(out[-1][-1], U[a:b])
+        out.append(X)
+        if on_progress is not None:
+            on_progress(b * dt, n * dt)
     Xi = np.vstack(out)
     X = model.to_polar(Xi)
     t = dt * np.arange(n + 1)

@@ -6,7 +6,7 @@ computing :func:`wrist_geometry`) stays cheap. Figures use an Agg canvas, never 
 """
 
 from tcawrist.viz.animate import animate_log
-from tcawrist.viz.plots import plot_result, result_figure, top_view
+from tcawrist.viz.plots import plot_result, plot_top_view, result_figure, top_view_figure
 from tcawrist.viz.wrist3d import WristGeometry, draw_wrist, render_pose, wrist_geometry
 
 __all__ = [
@@ -16,6 +16,7 @@ __all__ = [
     "render_pose",
     "result_figure",
     "plot_result",
-    "top_view",
+    "plot_top_view",
+    "top_view_figure",
     "animate_log",
 ]

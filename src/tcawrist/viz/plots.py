@@ -21,7 +21,8 @@ if TYPE_CHECKING:
 
     from tcawrist.sim.result import SimResult
 
-__all__ = ["result_figure", "plot_result", "top_view", "break_wraps"]
+__all__ = ["result_figure", "plot_result", "plot_top_view", "break_wraps",
+           "top_view_figure", "plot_top_view_result"]
 
 IMAGE_SUFFIXES = (".png", ".pdf", ".svg")
 
@@ -148,7 +149,7 @@ def plot_result(result: SimResult, path: str | Path, title: str | None = None, *
     return path
 
 
-def top_view(ax: Axes, theta: Any, phi: Any, **kw: Any) -> list[Any]:
+def plot_top_view(ax: Axes, theta: Any, phi: Any, **kw: Any) -> list[Any]:
     """Plot a pose trajectory seen from above: ``(theta cos phi, theta sin phi)`` in degrees.
 
     Parameters
@@ -168,9 +169,53 @@ def top_view(ax: Axes, theta: Any, phi: Any, **kw: Any) -> list[Any]:
     theta = np.degrees(np.asarray(theta, dtype=float))
     phi = np.asarray(phi, dtype=float)
     if theta.shape != phi.shape:
-        raise ValueError(f"top_view: theta {theta.shape} and phi {phi.shape} differ in shape")
+        raise ValueError(f"plot_top_view: theta {theta.shape} and phi {phi.shape} differ in shape")
     lines = ax.plot(np.atleast_1d(theta * np.cos(phi)), np.atleast_1d(theta * np.sin(phi)), **kw)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("θ cos φ (°)")
     ax.set_ylabel("θ sin φ (°)")
     return lines
+
+
+def top_view_figure(result: Any, title: str | None = None,
+                    boundary: np.ndarray | None = None) -> Figure:
+    """Reference vs achieved pose of a closed-loop run in the top-view plane (degrees).
+
+    Parameters
+    ----------
+    result
+        A :class:`~tcawrist.control.loop.ClosedLoopResult`.
+    title
+        Figure title.
+    boundary
+        Optional top-view polygon (rad), e.g. :attr:`ReachReport.boundary`, drawn dotted.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    r2d = 180 / math.pi
+    fig = Figure(figsize=(5.5, 5.5))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    if boundary is not None:
+        b = np.vstack([boundary, boundary[:1]]) * r2d
+        ax.plot(b[:, 0], b[:, 1], ":", color="0.5", lw=1, label="reachable (static)")
+    ref, pose = result.reference, result.pose
+    plot_top_view(ax, ref[:, 0], ref[:, 1], ls="--", color="k", lw=1.2, label="reference")
+    plot_top_view(ax, pose[:, 0], pose[:, 1], ls="-", color="tab:red", lw=1.2,
+                  label="achieved" if result.has_true_state else "measured")
+    ax.plot([0], [0], "+", color="0.4")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8)
+    if title:
+        ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def plot_top_view_result(result: Any, path: str | Path, title: str | None = None,
+                         boundary: np.ndarray | None = None, dpi: int = 120) -> Path:
+    """Save :func:`top_view_figure` as an image (``.png``, ``.pdf`` or ``.svg``)."""
+    path = image_path(path)
+    top_view_figure(result, title, boundary).savefig(path, dpi=dpi)
+    return path

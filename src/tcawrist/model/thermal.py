@@ -1,0 +1,127 @@
+"""The thermal law of a TCA, Eq. (1) of the paper, and its exact zero-order-hold step.
+
+Eq. (1): ``C_th dT/dt = P - lambda (T - T_amb)``. Over one step of length ``h`` with the
+power ``P`` held, its exact solution is
+
+    T+ - T_amb = a (T - T_amb) + b P,    a = exp(-h lambda / C_th),  b = (1 - a) / lambda
+
+so ``T+ <= T_lim`` holds for every ``P <= lambda ((T_lim - T_amb) - a (T - T_amb)) / (1 - a)``
+(:meth:`ThermalStep.power_bound`), and the power that holds a profile ``T_k`` is
+``P_k = lambda (dT_{k+1} - a dT_k) / (1 - a)`` (:meth:`ThermalStep.power_for`).
+
+This module is the one place the step is written: the thermal guard, both temperature
+estimators, the NMPC's prediction model and the audit's linear programmes all use it.
+The plant itself integrates Eq. (1) inside the full model (``model.lagrangian``), where
+the twin's temperature-dependent convection also lives.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["ThermalStep", "thermal_constants"]
+
+
+def thermal_constants(params: Any) -> tuple[np.ndarray, np.ndarray, float]:
+    """Lumped per-channel ``(lambda (W/K), C_th (J/K), T_amb (°C))`` of a parameter set.
+
+    The TCA count per side, the twin's per-TCA scales and the wind factor are applied
+    (:meth:`~tcawrist.params.WristParams.effective_tca`).
+    """
+    e = params.effective_tca()
+    return (np.asarray(e["lam"], float), np.asarray(e["C_th"], float),
+            float(params.environment.ambient_C))
+
+
+@dataclass(frozen=True)
+class ThermalStep:
+    """Exact ZOH discretisation of Eq. (1) for one step ``h``, per channel.
+
+    Attributes
+    ----------
+    lam, c_th : ndarray (n,)
+        Conductance (W/K) and thermal mass (J/K) of each channel.
+    ambient : float
+        Ambient temperature (°C).
+    h : float
+        Step (s).
+    """
+
+    lam: np.ndarray
+    c_th: np.ndarray
+    ambient: float
+    h: float
+
+    @classmethod
+    def of(cls, params: Any, h: float, conductance_scale: float = 1.0) -> ThermalStep:
+        """The step of a parameter set (lumped per side), optionally with ``lambda`` scaled."""
+        if not h > 0:
+            raise ValueError(f"ThermalStep: h must be > 0 s, got {h}")
+        lam, cth, amb = thermal_constants(params)
+        return cls(lam * float(conductance_scale), cth, amb, float(h))
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_a1", np.exp(-self.h * self.lam / self.c_th))
+
+    def decay(self, scale: float = 1.0) -> np.ndarray:
+        """Decay per step ``a = exp(-h s lambda / C_th)`` (``s``: conductance scale)."""
+        return self._a1 if scale == 1.0 else np.exp(-self.h * scale * self.lam / self.c_th)
+
+    @property
+    def a(self) -> np.ndarray:
+        """Nominal decay per step ``exp(-h lambda / C_th)``."""
+        return self._a1
+
+    @property
+    def b(self) -> np.ndarray:
+        """Nominal gain per step ``(1 - a) / lambda`` (K/W)."""
+        return (1.0 - self._a1) / self.lam
+
+    @property
+    def time_constant_s(self) -> np.ndarray:
+        """``C_th / lambda`` per channel (s)."""
+        return self.c_th / self.lam
+
+    def step(self, T: Any, P: Any, scale: float = 1.0) -> np.ndarray:
+        """Temperatures (°C) one step later under powers ``P`` (W) held for ``h``.
+
+        ``scale`` multiplies every conductance (airflow, a model error).
+        """
+        a = self.decay(scale)
+        return self.ambient + a * (np.asarray(T, float) - self.ambient) + (1.0 - a) / (
+            scale * self.lam) * np.asarray(P, float)
+
+    def step_sym(self, T: ca.SX, P: ca.SX) -> ca.SX:
+        """:meth:`step` on CasADi symbols (nominal constants folded in)."""
+        return self.ambient + ca.DM(self.a) * (T - self.ambient) + ca.DM(self.b) * P
+
+    def scale_sensitivity(self, T: Any, P: Any, scale: float = 1.0) -> np.ndarray:
+        """``d T+ / d s`` of :meth:`step` with respect to the conductance scale ``s`` (K)."""
+        a = self.decay(scale)
+        lam = scale * self.lam
+        da = -(self.lam * self.h / self.c_th) * a
+        db = -da / lam - (1.0 - a) / (lam * scale)
+        return da * (np.asarray(T, float) - self.ambient) + db * np.asarray(P, float)
+
+    def power_bound(self, T: Any, T_limit: float) -> np.ndarray:
+        """Largest power per channel (W, may be < 0) with ``T+ <= T_limit`` after one step."""
+        a = self.a
+        room = (T_limit - self.ambient) - (np.asarray(T, float) - self.ambient) * a
+        return self.lam * room / (1.0 - a)
+
+    def power_for(self, dT_now: np.ndarray, dT_next: np.ndarray) -> np.ndarray:
+        """Power (W) taking the rise above ambient from ``dT_now`` to ``dT_next`` in one step.
+
+        Works on arrays whose last axis is the channel.
+        """
+        a = self.a
+        return self.lam * (np.asarray(dT_next, float) - a * np.asarray(dT_now, float)) / (1 - a)
+
+    def cool(self, T: Any, elapsed_s: float) -> np.ndarray:
+        """Temperatures (°C) after ``elapsed_s`` seconds at zero power."""
+        k = np.exp(-max(float(elapsed_s), 0.0) * self.lam / self.c_th)
+        return self.ambient + (np.asarray(T, float) - self.ambient) * k
