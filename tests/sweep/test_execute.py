@@ -177,10 +177,12 @@ SMALL = """
 seed = 3
 samples = 2
 [base]
+controller = "pid-paper"
+imu_noise_deg = 0.2
 trajectory_options = { radius_deg = 15, period_s = 10 }
 lead_in_s = 2
 [grid]
-controller = ["pid-paper", "nmpc-ekf"]
+seed = [0, 1]
 [errors.lambda]
 dist = "normal"
 std = 0.1
@@ -225,7 +227,7 @@ def test_pool_and_ray_give_identical_rows(ray_local, pool: LocalPool,  # noqa: A
     assert len(study.cases) == 4
     rows = _pool_vs_ray(study, pool, tmp_path)
     assert ray_local.is_initialized()  # a cluster the study did not start stays up
-    # the plants differ between samples and the controllers differ: so do the metrics
+    # the plants differ between samples and the IMU noise between seeds: so do the metrics
     assert len({r["topview_rmse_deg"] for r in rows.values()}) == 4
     # and the synthetic runner, batched, with a failure
     syn = _synthetic_study()

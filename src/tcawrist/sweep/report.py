@@ -136,7 +136,10 @@ def _figure(n: int, ncols: int = 3, size: tuple[float, float] = (4.2, 3.2)) -> t
 
     ncols = max(1, min(ncols, n))
     nrows = max(1, math.ceil(n / ncols))
-    fig = Figure(figsize=(size[0] * ncols, size[1] * nrows), layout="constrained")
+    fig = Figure(figsize=(size[0] * ncols, size[1] * nrows))
+    # fixed margins: constrained layout costs about a second per figure of a dozen axes
+    fig.subplots_adjust(left=0.08 / ncols ** 0.5, right=0.98, bottom=0.12 / nrows ** 0.5,
+                        top=1 - 0.08 / nrows ** 0.5, wspace=0.3, hspace=0.45)
     axes = [fig.add_subplot(nrows, ncols, i + 1) for i in range(n)]
     return fig, axes
 
@@ -146,7 +149,7 @@ def _save(fig: Any, path: Path) -> Path:
 
     FigureCanvasAgg(fig)
     tmp = path.with_name(path.name + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    fig.savefig(tmp, dpi=100)
     tmp.replace(path)
     return path
 

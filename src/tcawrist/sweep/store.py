@@ -240,7 +240,13 @@ class ResultStore:
         return path
 
     def compact(self, order: Sequence[str] | None = None) -> Path:
-        """Merge everything into :attr:`path` (atomically), then delete the parts."""
+        """Merge everything into :attr:`path` (atomically), then delete the parts.
+
+        A compacted study without parts is left as it is (not rewritten).
+        """
+        self.flush()
+        if self.path.exists() and not self._parts():
+            return self.path
         table = self.read(order)
         if self.metadata:
             table = table.replace_schema_metadata(
