@@ -3,7 +3,10 @@ should catch it, restore the file, and print which test killed it (or SURVIVED).
 
     python scripts/mutation_check.py
 """
-import subprocess, sys, pathlib
+import pathlib
+import subprocess
+import sys
+
 muts = [
  ("raising controller ends the run", "src/tcawrist/control/loop.py",
   """                                        f"{type(exc).__name__}: {exc}"))
@@ -23,7 +26,8 @@ muts = [
   "initial_temperatures = memory.recall(guard)", "initial_temperatures = None"),
 ]
 for name, path, old, new in muts:
-    p = pathlib.Path(path); src = p.read_text()
+    p = pathlib.Path(path)
+    src = p.read_text()
     assert old in src, name
     p.write_text(src.replace(old, new, 1))
     try:
