@@ -34,7 +34,7 @@ from tcawrist import params
 from tcawrist.analysis.audit import circle_frequency_limit, reach
 from tcawrist.model import WristModel
 from tcawrist.sim import simulate
-from tcawrist.sim.experiments import OpenLoopInput
+from tcawrist.sim.inputs import OpenLoopInput
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGETS = {
