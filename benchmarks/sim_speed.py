@@ -18,7 +18,7 @@ import sys, time, numpy as np
 from tcawrist import params
 from tcawrist.model import WristModel
 from tcawrist.sim import simulate
-from tcawrist.sim.experiments import OpenLoopInput
+from tcawrist.sim.inputs import OpenLoopInput
 m = WristModel(params.load("paper"))
 drive = OpenLoopInput("sine", (1, 2, 3), 3.0, 1 / 120)
 simulate(m, drive, 1.0, method=sys.argv[1])  # warm-up (builds the integrator)

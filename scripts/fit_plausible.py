@@ -44,7 +44,7 @@ from tcawrist.analysis.audit import (
 from tcawrist.analysis.plausibility import FREE_STROKE_LIMIT, plausibility, with_free_stroke
 from tcawrist.model import WristModel
 from tcawrist.sim import simulate
-from tcawrist.sim.experiments import OpenLoopInput
+from tcawrist.sim.inputs import OpenLoopInput
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
