@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import random
 import struct
 
 from tcawrist.hardware.crc import crc8_maxim, crc16_xmodem
@@ -111,3 +112,70 @@ def test_buffer_stays_bounded_on_endless_garbage() -> None:
     for _ in range(50):
         parser.feed(b"\xfc" + bytes(range(256)) * 4)
     assert len(parser._buf) < 7 + 255 + 1
+
+
+def _burst_stream(rng: random.Random, n_segments: int) -> tuple[bytes, int]:
+    """Valid AHRS frames between bursts of 0xFC, 0xFC-heavy garbage, broken frames
+    and fake headers (valid CRC-8, unknown type, 255-byte length) full of 0xFC."""
+    out = bytearray()
+    frames = 0
+    for _ in range(n_segments):
+        kind = rng.randrange(6)
+        if kind <= 1:
+            out += b"\xfc" * rng.randint(1, 700)
+        elif kind == 2:
+            head = bytes((0xFC, 0x77, 255, rng.randrange(256)))
+            out += head + bytes((crc8_maxim(head), 0, 0)) + b"\xfc" * 256
+        elif kind == 3:
+            out += bytes(0xFC if rng.random() < 0.75 else rng.randrange(256) for _ in range(300))
+        elif kind == 4:
+            bad = bytearray(encode_n100(N100Ahrs(seq=rng.randrange(256))))
+            bad[rng.randrange(len(bad))] ^= 1 << rng.randrange(8)
+            out += bad[: rng.randint(1, len(bad))]
+        else:
+            frames += 1
+            out += encode_n100(N100Ahrs(roll=rng.random(), seq=frames % 256, timestamp_us=frames))
+    return bytes(out), frames
+
+
+def test_resync_on_bursts_of_0xfc_is_linear_and_loses_no_frame(monkeypatch) -> None:
+    from tcawrist.hardware import n100
+
+    rng = random.Random(20240911)
+    stream, frames = _burst_stream(rng, 3000)
+    calls = {"crc8": 0, "crc16_bytes": 0}
+    real8, real16 = n100.crc8_maxim, n100.crc16_xmodem
+
+    def crc8(data: bytes) -> int:
+        calls["crc8"] += 1
+        return real8(data)
+
+    def crc16(data: bytes) -> int:
+        calls["crc16_bytes"] += len(data)
+        return real16(data)
+
+    monkeypatch.setattr(n100, "crc8_maxim", crc8)
+    monkeypatch.setattr(n100, "crc16_xmodem", crc16)
+    parser = N100Parser()
+    got = []
+    i = 0
+    feeds = 0
+    while i < len(stream):  # seeded random chunking, byte-sized chunks included
+        k = rng.choice((1, 1, 7, 64, 500))
+        got += parser.feed(stream[i : i + k])
+        i += k
+        feeds += 1
+    assert [f.timestamp_us for f in got] == list(range(1, frames + 1))
+    # work: one header CRC per 0xFC (+ one re-check of a pending header per feed call),
+    # payload CRCs only for candidates whose header passed
+    assert calls["crc8"] <= stream.count(0xFC) + feeds
+    assert calls["crc16_bytes"] <= len(stream)
+    assert len(parser._buf) < 7 + 255 + 1
+    # the same counters whatever the chunking
+    whole = N100Parser()
+    monkeypatch.setattr(n100, "crc8_maxim", real8)
+    monkeypatch.setattr(n100, "crc16_xmodem", real16)
+    assert len(whole.feed(stream)) == frames
+    for name in ("header_crc_errors", "length_errors", "end_errors", "payload_crc_errors",
+                 "frames_skipped", "bytes_discarded"):
+        assert getattr(whole, name) == getattr(parser, name), name
