@@ -132,8 +132,7 @@ def test_report_numbers_and_rerun_commands(tmp_path: Path) -> None:
     first_pid = study.cases[0]
     runner = SyntheticRunner(fail_when=tuple(first_pid.inputs.items()))
     out = tmp_path / "r.parquet"
-    meta = {"spec": "my study.toml", "inputs": list(first_pid.inputs),
-            "swept": list(spec.swept)}
+    meta = study.metadata("my study.toml")
     with ResultStore(out, meta) as store, LocalPool(1) as pool:
         run_study(study.cases, store, pool, runner)
         store.compact([c.id for c in study.cases])

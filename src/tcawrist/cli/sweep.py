@@ -126,9 +126,7 @@ def run(
     )
     from tcawrist.sweep.store import ResultStore, StoreError
 
-    meta = {"spec": str(spec), "spec_abs": str(spec.resolve()), "name": sp.name,
-            "inputs": list(study.cases[0].inputs) if study.cases else [],
-            "swept": list(sp.swept), "cases": len(study.cases), "synthetic_s": synthetic}
+    meta = {**study.metadata(spec), "synthetic_s": synthetic}
     try:
         store = ResultStore(out, meta)
     except StoreError as exc:

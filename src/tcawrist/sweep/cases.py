@@ -89,6 +89,15 @@ class Study:
     cases: tuple[Case, ...]
     duplicates: int = 0
 
+    def metadata(self, spec_path: str | Path | None = None) -> dict[str, Any]:
+        """Study description stored with the results (the report reads it)."""
+        path = spec_path if spec_path is not None else self.spec.path
+        return {"spec": "" if path is None else str(path),
+                "spec_abs": "" if path is None else str(Path(path).resolve()),
+                "name": self.spec.name,
+                "inputs": list(self.cases[0].inputs) if self.cases else [],
+                "swept": list(self.spec.swept), "cases": len(self.cases)}
+
     def find(self, prefix: str) -> Case:
         """The case whose id starts with ``prefix``.
 
