@@ -340,9 +340,13 @@ def loads(text: str, name: str = "custom") -> WristParams:
 
 
 def presets() -> list[str]:
-    """Names of the parameter presets shipped with the package."""
+    """Names of the wrist parameter presets shipped with the package.
+
+    ``arm*.toml`` files are arm presets (:mod:`tcawrist.arm_params`), not listed here.
+    """
     root = resources.files("tcawrist") / "presets"
-    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
+    return sorted(p.name[:-5] for p in root.iterdir()
+                  if p.name.endswith(".toml") and not p.name.startswith("arm"))
 
 
 def load(name_or_path: str | Path) -> WristParams:
