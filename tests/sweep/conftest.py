@@ -1,4 +1,4 @@
-"""Sweep tests: the `ray` marker (skipped only when Ray is not installed) and helpers."""
+"""Sweep tests: the `ray` marker (pyproject.toml; skipped only when Ray is absent) and helpers."""
 
 from __future__ import annotations
 
@@ -8,12 +8,6 @@ from pathlib import Path
 import pytest
 
 HAS_RAY = importlib.util.find_spec("ray") is not None
-
-
-def pytest_configure(config: pytest.Config) -> None:
-    config.addinivalue_line(
-        "markers", "ray: needs the optional Ray extra (pip install 'tcawrist[ray]'); "
-        "starts a local Ray cluster on loopback")
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

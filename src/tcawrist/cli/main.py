@@ -157,7 +157,8 @@ def simulate(
 def _register_optional() -> None:
     """Attach commands from modules that register themselves (show, track, rig, ...)."""
     for mod in ("tcawrist.cli.show", "tcawrist.cli.track", "tcawrist.cli.audit",
-                "tcawrist.cli.identify", "tcawrist.cli.rig", "tcawrist.cli.reproduce"):
+                "tcawrist.cli.identify", "tcawrist.cli.rig", "tcawrist.cli.reproduce",
+                "tcawrist.cli.sweep"):
         try:
             module = importlib.import_module(mod)
         except ModuleNotFoundError as exc:
