@@ -297,6 +297,9 @@ def main() -> None:
                     continue
                 r["n"] = steps
                 res[f"{name} ({r['wrapper']})"] = r
+            # ours once more after acados: the machine's load drifts between the runs
+            res["ours (RTI) again"] = closed_loop(NmpcController(model, cfg), model, steps)
+            res["ours (RTI) again"]["n"] = steps
         if args.profile:
             profiles[p] = profile(NmpcController(model, cfg), model, steps)
         base = res["ours (RTI)"]
@@ -308,7 +311,7 @@ def main() -> None:
             ref_rmse = float(np.sqrt(np.mean(base["errs"][:n][late] ** 2)))
             du = float(np.max(np.abs(r["u"] - base["u"][:n])))
             agree = abs(rmse - ref_rmse) <= args.tolerance_deg
-            if name == "ours (casadi DAQP)":  # the same QPs, both solved exactly
+            if name in ("ours (casadi DAQP)", "ours (RTI) again"):  # same QPs, solved exactly
                 agree &= du <= args.tolerance_w
             elif name.startswith("acados"):  # the same QPs, interior point to its tolerance
                 agree &= du <= args.tolerance_acados_w
