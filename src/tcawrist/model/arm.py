@@ -389,13 +389,15 @@ class ArmIntegrator:
     method
         ``"adaptive"`` (CVODES, restarted at each period boundary) or ``"rk4"``.
     substeps
-        RK4 steps per period (default 20: 5 ms at 0.1 s).
+        RK4 steps per period (default 40: 2.5 ms at 0.1 s; the arm's fastest mechanical
+        mode, about -180 +- 330j 1/s, then has ``|lambda h| = 0.94``; 20 steps would still
+        be stable but ten times less accurate in its transients, docs/arm.md).
     rtol, atol
         Tolerances of the adaptive method.
     """
 
     def __init__(self, model: ArmModel, dt: float = 0.1, method: Method | str = Method.ADAPTIVE,
-                 substeps: int = 20, rtol: float = 1e-8, atol: float = 1e-10) -> None:
+                 substeps: int = 40, rtol: float = 1e-8, atol: float = 1e-10) -> None:
         if not dt > 0:
             raise ValueError(f"dt must be > 0, got {dt}")
         if substeps < 1:
