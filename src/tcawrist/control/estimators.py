@@ -122,26 +122,41 @@ class ThermalEkf:
         Initial std of ``s`` and its random walk (per sqrt(s)).
     offset_std_deg, offset_rate_std_deg
         Initial std of ``b`` (deg) and its random walk (deg per sqrt(s)).
+    estimate_thermal_mass
+        Add a common thermal-mass scale ``m`` (``C_th,i -> m C_th,i``, initial
+        1 +- ``thermal_mass_std``) to the state: with ``s`` it learns the thermal time
+        constant ``tau = m C_th / (s lambda)`` and the static gain ``c / (s lambda)`` —
+        the two combinations a pose-only measurement observes (docs/robust_control.md).
+    thermal_mass_std, thermal_mass_rate_std
+        Initial std of ``m`` and its random walk (per sqrt(s)).
     """
 
     def __init__(self, model: WristModel, dt: float = 0.1, process_std_K: float = 0.05,
                  measurement_std_deg: float = 0.1, initial_std_K: float = 1.0, *,
                  estimate_conductance: bool = True, estimate_offset: bool = True,
                  conductance_std: float = 0.3, conductance_rate_std: float = 0.002,
-                 offset_std_deg: float = 3.0, offset_rate_std_deg: float = 0.002) -> None:
+                 offset_std_deg: float = 3.0, offset_rate_std_deg: float = 0.002,
+                 estimate_thermal_mass: bool = False, thermal_mass_std: float = 0.3,
+                 thermal_mass_rate_std: float = 0.002) -> None:
         if not (process_std_K > 0 and measurement_std_deg > 0 and initial_std_K > 0):
             raise ValueError("ThermalEkf: noise levels must be > 0")
         self.dt = float(dt)
         self.thermal = ThermalStep.of(model.params, self.dt)
         self.estimate_conductance, self.estimate_offset = estimate_conductance, estimate_offset
-        self._n = 3 + int(estimate_conductance) + 2 * int(estimate_offset)
+        self.estimate_thermal_mass = estimate_thermal_mass
+        n_s, n_m = int(estimate_conductance), int(estimate_thermal_mass)
+        self._n = 3 + n_s + n_m + 2 * int(estimate_offset)
         self._is = 3 if estimate_conductance else None
-        self._ib = 3 + int(estimate_conductance) if estimate_offset else None
+        self._im = 3 + n_s if estimate_thermal_mass else None
+        self._ib = 3 + n_s + n_m if estimate_offset else None
         q = [process_std_K**2] * 3
         p0 = [initial_std_K**2] * 3
         if estimate_conductance:
             q.append(conductance_rate_std**2)
             p0.append(conductance_std**2)
+        if estimate_thermal_mass:
+            q.append(thermal_mass_rate_std**2)
+            p0.append(thermal_mass_std**2)
         if estimate_offset:
             q += [math.radians(offset_rate_std_deg) ** 2] * 2
             p0 += [math.radians(offset_std_deg) ** 2] * 2
@@ -158,6 +173,11 @@ class ThermalEkf:
         return float(self._x[self._is]) if self._is is not None else 1.0
 
     @property
+    def thermal_mass_scale(self) -> float:
+        """Estimated common thermal-mass scale (1 if not estimated)."""
+        return float(self._x[self._im]) if self._im is not None else 1.0
+
+    @property
     def output_offset(self) -> np.ndarray:
         """Estimated top-view offset (rad; zeros if not estimated)."""
         return self._x[self._ib:self._ib + 2].copy() if self._ib is not None else np.zeros(2)
@@ -172,8 +192,9 @@ class ThermalEkf:
         self._x = np.zeros(self._n)
         self._x[:3] = (self.thermal.ambient if temperatures is None
                        else np.asarray(temperatures, dtype=float))
-        if self._is is not None:
-            self._x[self._is] = 1.0
+        for i in (self._is, self._im):
+            if i is not None:
+                self._x[i] = 1.0
         self.covariance = self._P0.copy()
         self.innovation = np.zeros(2)
 
@@ -183,13 +204,16 @@ class ThermalEkf:
 
     def _predict(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """State one period later and the process Jacobian."""
-        s = self.conductance_scale
+        s = float(x[self._is]) if self._is is not None else 1.0
+        m = float(x[self._im]) if self._im is not None else 1.0
         xn = x.copy()
-        xn[:3] = self.thermal.step(x[:3], u, s)
+        xn[:3], d_s, d_m = self.thermal.step_scaled(x[:3], u, s, m)
         F = np.eye(self._n)
-        F[:3, :3] = np.diag(self.thermal.decay(s))
+        F[:3, :3] = np.diag(np.exp(-self.dt * s * self.thermal.lam / (m * self.thermal.c_th)))
         if self._is is not None:
-            F[:3, self._is] = self.thermal.scale_sensitivity(x[:3], u, s)
+            F[:3, self._is] = d_s
+        if self._im is not None:
+            F[:3, self._im] = d_m
         return xn, F
 
     def update(self, u_sent: np.ndarray | None, measurement: tuple[float, float]
@@ -214,7 +238,8 @@ class ThermalEkf:
         P = IKC @ P @ IKC.T + K @ self._R @ K.T  # Joseph form: stays symmetric PSD
         # with non-negative powers a TCA is never colder than the ambient
         x[:3] = np.maximum(x[:3], self.thermal.ambient)
-        if self._is is not None:
-            x[self._is] = min(max(x[self._is], 0.2), 5.0)
+        for i in (self._is, self._im):
+            if i is not None:
+                x[i] = min(max(x[i], 0.2), 5.0)
         self._x, self.covariance = x, P
         return self.temperatures

@@ -22,6 +22,7 @@ are in docs/nmpc.md.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -41,6 +42,7 @@ from tcawrist.control.nmpc_ocp import CondensedOcp
 from tcawrist.control.nmpc_qp import DenseQp, QpError
 from tcawrist.interfaces import PlantSpec
 from tcawrist.model.wrist import WristModel
+from tcawrist.params import WristParams
 
 __all__ = ["NmpcController", "NmpcConfig", "AngleUnit", "EstimatorKind", "QpSolver",
            "SolveTimeoutError", "OcpSolution", "make_estimator"]
@@ -80,6 +82,12 @@ def make_estimator(model: WristModel, config: NmpcConfig, dt: float) -> Temperat
     if config.estimator is EstimatorKind.EKF:
         return ThermalEkf(model, dt, process_std_K=config.ekf_process_std_K,
                           measurement_std_deg=config.ekf_measurement_std_deg)
+    if config.estimator is EstimatorKind.ADAPTIVE:
+        return ThermalEkf(model, dt, process_std_K=config.ekf_process_std_K,
+                          measurement_std_deg=config.ekf_measurement_std_deg,
+                          estimate_thermal_mass=True, conductance_std=0.35,
+                          thermal_mass_std=0.35, conductance_rate_std=0.004,
+                          thermal_mass_rate_std=0.004)
     return OpenLoopThermal(model, dt)
 
 
@@ -149,6 +157,20 @@ class NmpcController:
         advances with these, not with what this controller asked for."""
         self._u_sent = np.array(u, dtype=float).reshape(3)
 
+    def learned_params(self, name: str | None = None) -> WristParams:
+        """The model's parameter set with what the estimator learned (conductance and
+        thermal-mass scales), e.g. to save with :func:`tcawrist.params.to_toml` and give
+        to ``track --model``, ``rig run --model`` or ``identify --params``."""
+        p = self.model.params
+        s = float(getattr(self.estimator, "conductance_scale", 1.0))
+        m = float(getattr(self.estimator, "thermal_mass_scale", 1.0))
+        return dataclasses.replace(p.replace(tca={
+            "conductance_W_per_K": p.tca.conductance_W_per_K * s,
+            "thermal_mass_J_per_K": p.tca.thermal_mass_J_per_K * m}),
+            name=name or f"{p.name}+learned",
+            description=f"{p.name} with the NMPC estimator's conductance x{s:.4f} and "
+                        f"thermal mass x{m:.4f}")
+
     def seed_temperatures(self, temperatures: np.ndarray) -> None:
         """Start the temperature estimate from ``temperatures`` (°C), e.g. a hot rig."""
         self.estimator.reset(np.asarray(temperatures, float))
@@ -162,6 +184,8 @@ class NmpcController:
     def reset(self) -> None:
         """Forget the plan, the estimates and the last input."""
         self.estimator.reset()
+        if self.ocp.set_thermal_scales(1.0, 1.0):
+            self.qp.set_constant(self.ocp.G, self._lbx, self._ubx)
         self._plan: np.ndarray | None = None  # moves (N x 3) computed at _plan_t
         self._plan_t = 0.0
         self._u_sent: np.ndarray | None = None
@@ -227,6 +251,9 @@ class NmpcController:
         cfg = self.config
         ref = self._reference(reference)
         T = self.estimator.update(self._u_sent, measurement)
+        if cfg.estimator is EstimatorKind.ADAPTIVE and self.ocp.set_thermal_scales(
+                self.estimator.conductance_scale, self.estimator.thermal_mass_scale):
+            self.qp.set_constant(self.ocp.G, self._lbx, self._ubx)
         z_meas = top_view(*measurement)
         z_model = self.ocp.top_view_of(T)
         offset = getattr(self.estimator, "output_offset", None)

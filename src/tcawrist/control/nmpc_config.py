@@ -26,6 +26,9 @@ class EstimatorKind(StrEnum):
 
     OPEN_LOOP = "open_loop"  #: Eq. (1) propagated with the powers sent (the paper)
     EKF = "ekf"  #: extended Kalman filter on the IMU pose through the static model
+    #: the EKF plus a thermal-mass scale: learns tau and c/lambda while it runs, and the
+    #: NMPC predicts with what it learned (docs/robust_control.md)
+    ADAPTIVE = "adaptive"
 
 
 class QpSolver(StrEnum):
@@ -61,6 +64,11 @@ class NmpcConfig:
         Upper input bound; ``None``: the parameter set's ``V^2 / R``.
     max_temperature_C
         Temperature bound inside the OCP; ``None``: the parameter set's supply limit.
+    guard_conductance_scale
+        The thermal guard's conductance scale (``ThermalGuard.for_model_error``: ``1 - e``):
+        the OCP keeps its predicted temperatures where that guard lets the power through,
+        ``T_amb + (T_max - T_amb) min(1, g / s)`` with ``s`` the conductance scale the
+        estimator learned (1 without one).
     sqp_iterations
         SQP iterations per control step: 1 = real-time iteration (RTI).
     sqp_tolerance
@@ -90,6 +98,7 @@ class NmpcConfig:
     angle_unit: AngleUnit = AngleUnit.DEG
     max_power_W: float | None = None  # noqa: N815
     max_temperature_C: float | None = None  # noqa: N815
+    guard_conductance_scale: float = 1.0
     sqp_iterations: int = 1
     sqp_tolerance: float = 1e-4
     timeout_s: float = 0.05
@@ -117,6 +126,9 @@ class NmpcConfig:
                 raise ValueError(f"NmpcConfig.{name} must be {n} weights >= 0, got {w!r}")
         if self.max_power_W is not None and not self.max_power_W > 0:
             raise ValueError(f"NmpcConfig.max_power_W must be > 0 W, got {self.max_power_W}")
+        if not 0 < self.guard_conductance_scale <= 1:
+            raise ValueError(f"NmpcConfig.guard_conductance_scale must be in (0, 1], got "
+                             f"{self.guard_conductance_scale}")
         if self.sqp_iterations < 1:
             raise ValueError(f"NmpcConfig.sqp_iterations must be >= 1, got "
                              f"{self.sqp_iterations}")

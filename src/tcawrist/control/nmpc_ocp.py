@@ -87,11 +87,31 @@ class CondensedOcp:
         self.thermal = ThermalStep.of(model.params, config.step_s)
         self.max_power = (model.params.max_power_W if config.max_power_W is None
                           else float(config.max_power_W))
-        self.max_temperature = (model.params.supply.max_temperature_C
-                                if config.max_temperature_C is None
-                                else float(config.max_temperature_C))
+        self.temperature_limit = (model.params.supply.max_temperature_C
+                                  if config.max_temperature_C is None
+                                  else float(config.max_temperature_C))
+        self.max_temperature = self.limit_for_conductance(1.0)
         p, N = self.p, self.N
-        a, b = self.thermal.a, self.thermal.b
+        self.scales = (1.0, 1.0)
+        self._condense(self.thermal)
+        # input variation and magnitude
+        D = np.eye(3 * N) - np.eye(3 * N, k=-3)
+        Rb = np.tile(np.asarray(config.r_weight, float), N)
+        Sb = np.tile(np.asarray(config.s_weight, float), p)
+        self.D, self.Rb = D, Rb
+        E = self.E
+        self.H_rs = 2 * (D.T @ (Rb[:, None] * D) + E.T @ (Sb[:, None] * E))
+        self.Sb_moves = E.T @ Sb  # per-move S weight summed over held stages
+        self.w = config.angle_unit.scale * np.sqrt(np.asarray(config.q_weight, float))
+        self._w_rows = np.tile(self.w, p)
+        self._static = BufferedFunction(static_function(p))
+        self._static1 = BufferedFunction(static_function(1))
+        self._p_vec = np.asarray(model.p, float)
+
+    def _condense(self, thermal: ThermalStep) -> None:
+        """Build the input-to-temperature matrices of a thermal step."""
+        p, N = self.p, self.N
+        a, b = thermal.a, thermal.b
         # E: stage inputs u_0..u_{p-1} from the moves (held after N)
         E = np.zeros((3 * p, 3 * N))
         for k in range(p):
@@ -105,18 +125,32 @@ class CondensedOcp:
         self.G = Gam @ E
         self.G3 = self.G.reshape(p, 3, 3 * N)
         self.decay = np.stack([a ** k for k in range(1, p + 1)])  # (p, 3)
-        # input variation and magnitude
-        D = np.eye(3 * N) - np.eye(3 * N, k=-3)
-        Rb = np.tile(np.asarray(config.r_weight, float), N)
-        Sb = np.tile(np.asarray(config.s_weight, float), p)
-        self.D, self.Rb = D, Rb
-        self.H_rs = 2 * (D.T @ (Rb[:, None] * D) + E.T @ (Sb[:, None] * E))
-        self.Sb_moves = E.T @ Sb  # per-move S weight summed over held stages
-        self.w = config.angle_unit.scale * np.sqrt(np.asarray(config.q_weight, float))
-        self._w_rows = np.tile(self.w, p)
-        self._static = BufferedFunction(static_function(p))
-        self._static1 = BufferedFunction(static_function(1))
-        self._p_vec = np.asarray(model.p, float)
+        self.E = E
+
+    def limit_for_conductance(self, conductance: float) -> float:
+        """Temperature bound of the OCP (°C) when the model's conductance is scaled by
+        ``conductance`` and the guard's by ``config.guard_conductance_scale``."""
+        t_amb = self.thermal.ambient
+        g = self.config.guard_conductance_scale
+        return t_amb + (self.temperature_limit - t_amb) * min(1.0, g / conductance)
+
+    def set_thermal_scales(self, conductance: float, thermal_mass: float) -> bool:
+        """Predict with ``lambda -> conductance lambda`` and ``C_th -> thermal_mass C_th``.
+
+        Rebuilds the condensed matrices (about a millisecond) when either scale moved by
+        more than 1 % since the last rebuild; returns whether it did (then the QP's
+        constant part must be set again).
+        """
+        s0, m0 = self.scales
+        if abs(conductance / s0 - 1) < 0.01 and abs(thermal_mass / m0 - 1) < 0.01:
+            return False
+        base = ThermalStep.of(self.model.params, self.config.step_s)
+        self.thermal = ThermalStep(base.lam * conductance, base.c_th * thermal_mass,
+                                   base.ambient, base.h)
+        self._condense(self.thermal)
+        self.scales = (float(conductance), float(thermal_mass))
+        self.max_temperature = self.limit_for_conductance(conductance)
+        return True
 
     # ------------------------------------------------------------------ pieces
     def free_response(self, T0: np.ndarray) -> np.ndarray:

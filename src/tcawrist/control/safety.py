@@ -49,6 +49,9 @@ class ThermalGuard:
     conductance_scale
         Factor on the model's conductances used by the guard (``<= 1`` is conservative:
         the guard assumes the TCAs cool more slowly than the model says).
+    thermal_mass_scale
+        Factor on the model's thermal masses (``<= 1``: the guard assumes they heat
+        faster). :meth:`for_model_error` sets both from a relative model error.
 
     Attributes
     ----------
@@ -61,17 +64,21 @@ class ThermalGuard:
     """
 
     def __init__(self, params: WristParams, dt: float = 0.1, margin_K: float = 0.0,
-                 conductance_scale: float = 1.0) -> None:
+                 conductance_scale: float = 1.0, thermal_mass_scale: float = 1.0) -> None:
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"ThermalGuard: dt must be > 0 s, got {dt}")
         if not 0 <= margin_K < params.supply.max_temperature_C - params.environment.ambient_C:
             raise ValueError(f"ThermalGuard: margin_K must be in [0, T_max - T_amb), got "
                              f"{margin_K}")
-        if not 0 < conductance_scale <= 1:
-            raise ValueError(f"ThermalGuard: conductance_scale must be in (0, 1], got "
-                             f"{conductance_scale}")
+        for name, v in (("conductance_scale", conductance_scale),
+                        ("thermal_mass_scale", thermal_mass_scale)):
+            if not 0 < v <= 1:
+                raise ValueError(f"ThermalGuard: {name} must be in (0, 1], got {v}")
         self.dt = float(dt)
-        self.thermal = ThermalStep.of(params, self.dt, conductance_scale)
+        nominal = ThermalStep.of(params, self.dt)
+        self.thermal = ThermalStep(nominal.lam * conductance_scale,
+                                   nominal.c_th * thermal_mass_scale, nominal.ambient, self.dt)
+        self.model_error = 1.0 - min(conductance_scale, thermal_mass_scale)
         self.n = self.thermal.lam.size
         self.t_amb = self.thermal.ambient
         self.t_max = params.supply.max_temperature_C
@@ -80,6 +87,20 @@ class ThermalGuard:
         self.temperatures = np.full(self.n, self.t_amb)
         self.clipped = np.zeros(self.n, dtype=bool)
         self.clip_count = 0
+
+    @classmethod
+    def for_model_error(cls, params: WristParams, dt: float, error: float,
+                        margin_K: float = 0.0) -> ThermalGuard:
+        """A guard safe for TCAs whose conductance and thermal mass may each be lower than
+        the model's by the fraction ``error`` (0.3: -30 %).
+
+        Its model takes both at ``1 - error``: the same time constant as the model, and the
+        steady temperature of the least-cooled TCA, so a held power never takes such a TCA
+        past ``T_max``; it costs the nominal TCA ``error`` of its temperature range.
+        """
+        if not 0 <= error < 1:
+            raise ValueError(f"ThermalGuard: the model error must be in [0, 1), got {error}")
+        return cls(params, dt, margin_K, 1.0 - error, 1.0 - error)
 
     def reset(self, temperatures: Any = None) -> None:
         """Set the estimate (default: ambient) and clear the clip flags and count."""

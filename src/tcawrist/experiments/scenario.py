@@ -45,6 +45,8 @@ class ControllerKind(StrEnum):
     PID_PAPER = "pid-paper"  #: the paper's per-TCA PID with its printed gains
     NMPC_PAPER = "nmpc-paper"  #: the paper's NMPC: open-loop temperature estimate
     NMPC_EKF = "nmpc-ekf"  #: NMPC with the temperature EKF (conductance scale, pose offset)
+    #: NMPC whose EKF also learns the thermal mass and predicts with what it learned
+    NMPC_ADAPTIVE = "nmpc-adaptive"
 
     @classmethod
     def parse(cls, text: str) -> ControllerKind:
@@ -84,8 +86,12 @@ def twin_of(p: WristParams) -> WristParams:
 
 
 def make_controller(kind: ControllerKind | str, model_params: WristParams,
-                    dt: float = 0.1) -> Any:
-    """The one controller factory: a controller of ``kind`` on the model of a parameter set."""
+                    dt: float = 0.1, guard_model_error: float = 0.0) -> Any:
+    """The one controller factory: a controller of ``kind`` on the model of a parameter set.
+
+    With ``guard_model_error`` > 0 an NMPC plans below the temperature the guard then
+    allows (``NmpcConfig.guard_conductance_scale``).
+    """
     from tcawrist.model import WristModel
 
     kind = ControllerKind.parse(kind) if not isinstance(kind, ControllerKind) else kind
@@ -97,8 +103,10 @@ def make_controller(kind: ControllerKind | str, model_params: WristParams,
     from tcawrist.control.nmpc import NmpcController
     from tcawrist.control.nmpc_config import EstimatorKind, NmpcConfig
 
-    est = EstimatorKind.EKF if kind is ControllerKind.NMPC_EKF else EstimatorKind.OPEN_LOOP
-    return NmpcController(model, NmpcConfig(estimator=est), dt=dt)
+    est = {ControllerKind.NMPC_EKF: EstimatorKind.EKF,
+           ControllerKind.NMPC_ADAPTIVE: EstimatorKind.ADAPTIVE}.get(kind, EstimatorKind.OPEN_LOOP)
+    cfg = NmpcConfig(estimator=est, guard_conductance_scale=1.0 - guard_model_error)
+    return NmpcController(model, cfg, dt=dt)
 
 
 @dataclass(frozen=True)
@@ -158,6 +166,11 @@ class Scenario:
         Initial plant state (:class:`Start`).
     max_power_W
         The plant's per-channel power limit (W; e.g. a duty cap); ``None``: ``P_max``.
+    guard_model_error
+        Relative error of the model's conductance and thermal mass that the thermal guard
+        must stay safe for (0: the nominal guard; 0.3: TCAs cooling up to 30 % worse;
+        :meth:`~tcawrist.control.safety.ThermalGuard.for_model_error`). The NMPC then
+        plans below the same temperature (``T_amb + (1 - e)(T_max - T_amb)``).
     """
 
     model: WristParams
@@ -177,6 +190,7 @@ class Scenario:
     method: str = "rk4"
     start: Start = Start.SETTLED
     max_power_W: float | None = None
+    guard_model_error: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "controller", ControllerKind.parse(self.controller)
@@ -196,6 +210,9 @@ class Scenario:
         if self.duration_s is not None and not (math.isfinite(self.duration_s)
                                                 and self.duration_s > 0):
             raise ValueError(f"Scenario.duration_s must be > 0 s, got {self.duration_s}")
+        if not 0 <= self.guard_model_error < 1:
+            raise ValueError(f"Scenario.guard_model_error must be in [0, 1), got "
+                             f"{self.guard_model_error}")
         if self.method not in ("rk4", "adaptive"):
             raise ValueError(f"Scenario.method must be rk4 or adaptive, got {self.method!r}")
 
@@ -251,7 +268,8 @@ class Scenario:
         plant_model = WristModel(self.plant_params())
         plant = SimulatedPlant(plant_model, dt=self.dt_s, method=self.method, imu=self.imu,
                                seed=self.seed, max_power_W=self.max_power_W)
-        ctrl = make_controller(self.controller, self.model_params(), self.dt_s)
+        ctrl = make_controller(self.controller, self.model_params(), self.dt_s,
+                               self.guard_model_error)
         x0 = (settled_rest_state(plant_model) if self.start is Start.SETTLED
               else plant_model.rest_state())
         return ctrl, plant, self.reference(), x0
@@ -260,10 +278,13 @@ class Scenario:
             on_progress: Callable[[float, float], None] | None = None) -> ScenarioResult:
         """Run the closed loop (:func:`tcawrist.control.loop.run_closed_loop`)."""
         from tcawrist.control.loop import run_closed_loop
+        from tcawrist.control.safety import ThermalGuard
 
         t0 = time.perf_counter()
         ctrl, plant, ref, x0 = self.build()
-        res = run_closed_loop(ctrl, plant, ref, self.run_duration_s, x0=x0,
+        guard = ThermalGuard.for_model_error(self.model_params(), self.dt_s,
+                                             self.guard_model_error)
+        res = run_closed_loop(ctrl, plant, ref, self.run_duration_s, x0=x0, guard=guard,
                               observers=observers, on_progress=on_progress,
                               meta=self.describe())
         return ScenarioResult(self, res, time.perf_counter() - t0)
@@ -272,7 +293,9 @@ class Scenario:
         """What runs, in words: controller variant, its model and estimator, the plant."""
         est = {"pid": "none (PID on measured lengths)",
                "nmpc-paper": "open-loop thermal model (the paper's)",
-               "nmpc-ekf": "EKF of temperatures, conductance scale and pose offset"}
+               "nmpc-ekf": "EKF of temperatures, conductance scale and pose offset",
+               "nmpc-adaptive": "adaptive EKF: temperatures, conductance and thermal-mass "
+                                "scales, pose offset; the prediction model follows them"}
         return {"controller": self.controller.value,
                 "estimator": est.get(self.controller.value, est["pid"]),
                 "model_params": self.model.name,
@@ -282,6 +305,7 @@ class Scenario:
                 "trajectory_options": dict(self.trajectory_options),
                 "load_kg": self.load_kg, "tcas_per_side": self.count_per_side,
                 "wind_factor": self.wind_factor, "imu_noise_deg": self.imu.noise_deg,
+                "guard_model_error": self.guard_model_error,
                 "metrics_from_s": self.lead_in_s, "seed": self.seed}
 
 

@@ -107,6 +107,28 @@ class ThermalStep:
         db = -da / lam - (1.0 - a) / (lam * scale)
         return da * (np.asarray(T, float) - self.ambient) + db * np.asarray(P, float)
 
+    def step_scaled(self, T: Any, P: Any, s_lam: float, s_cth: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One step with ``lambda -> s_lam lambda`` and ``C_th -> s_cth C_th``, and its
+        derivatives with respect to both scales.
+
+        Returns
+        -------
+        T_next, dT_ds_lam, dT_ds_cth : ndarray (n,)
+            Temperatures (°C) and their sensitivities (K per unit of scale).
+        """
+        lam, cth = s_lam * self.lam, s_cth * self.c_th
+        a = np.exp(-self.h * lam / cth)
+        dT = np.asarray(T, float) - self.ambient
+        P = np.asarray(P, float)
+        ss = P / lam  # steady rise under P
+        nxt = self.ambient + a * (dT - ss) + ss
+        da_dl = -(self.h * self.lam / cth) * a
+        da_dc = (self.h * lam / (cth * s_cth)) * a
+        d_lam = da_dl * (dT - ss) - (1.0 - a) * ss / s_lam
+        d_cth = da_dc * (dT - ss)
+        return nxt, d_lam, d_cth
+
     def power_bound(self, T: Any, T_limit: float) -> np.ndarray:
         """Largest power per channel (W, may be < 0) with ``T+ <= T_limit`` after one step."""
         a = self.a
