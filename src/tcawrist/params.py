@@ -32,6 +32,8 @@ __all__ = [
     "loads",
     "presets",
     "to_toml",
+    "check_consistency",
+    "read_text_file",
 ]
 
 
@@ -46,6 +48,59 @@ def _positive(v: float) -> str | None:
 
 def _non_negative(v: float) -> str | None:
     return None if v >= 0 else "must be >= 0"
+
+
+#: Plausible ambient temperatures of a lab (°C).
+AMBIENT_RANGE_C = (-40.0, 60.0)
+#: Smallest admissible gap between T_max and the ambient (K): below it the guard cannot
+#: let any power through.
+MIN_HEADROOM_K = 10.0
+#: Largest T_max accepted (°C): the TCAs are polymer fibres (nylon melts near 220 °C).
+MAX_TEMPERATURE_LIMIT_C = 300.0
+#: Accepted supply voltage (V): the rig's low-voltage MOSFET stage (docs/hardware.md).
+SUPPLY_RANGE_V = (0.1, 60.0)
+#: Accepted full-power dissipation of one TCA, V^2/R (W).
+POWER_RANGE_W = (0.01, 500.0)
+
+
+def _celsius_slip(v: float) -> str:
+    """A guess of the unit slip behind an implausible temperature in °C."""
+    if v < -273.15:
+        return " (below absolute zero, -273.15 °C)"
+    if 200.0 <= v <= 400.0:
+        return f" (it looks like kelvin: {v:g} K = {v - 273.15:.4g} °C)"
+    if 400.0 < v <= 800.0 and AMBIENT_RANGE_C[0] <= (v - 32) / 1.8 - 273.15 <= 300:
+        return " (it looks like a temperature in kelvin or fahrenheit)"
+    if 60.0 < v <= 140.0:
+        return f" (if this is fahrenheit: {(v - 32) / 1.8:.4g} °C)"
+    return ""
+
+
+def _ambient(v: float) -> str | None:
+    lo, hi = AMBIENT_RANGE_C
+    if lo <= v <= hi:
+        return None
+    return f"{v:g} °C is not a plausible ambient temperature ({lo:g}..{hi:g} °C){_celsius_slip(v)}"
+
+
+def _t_max(v: float) -> str | None:
+    if v <= 0:
+        return "must be > 0"
+    if v > MAX_TEMPERATURE_LIMIT_C:
+        slip = (f" (it looks like kelvin: {v:g} K = {v - 273.15:.4g} °C)"
+                if v - 273.15 <= MAX_TEMPERATURE_LIMIT_C else "")
+        return (f"{v:g} °C is above {MAX_TEMPERATURE_LIMIT_C:g} °C, beyond any polymer "
+                f"TCA{slip}")
+    return None
+
+
+def _supply(v: float) -> str | None:
+    lo, hi = SUPPLY_RANGE_V
+    if lo <= v <= hi:
+        return None
+    slip = (f" (it looks like millivolts: {v:g} mV = {v / 1e3:g} V)"
+            if v > hi and lo <= v / 1e3 <= hi else "")
+    return f"{v:g} V is outside the rig's low-voltage range {lo:g}..{hi:g} V{slip}"
 
 
 def _count(v: int) -> str | None:
@@ -126,7 +181,7 @@ class MassParams:
 class EnvironmentParams:
     """Ambient conditions."""
 
-    ambient_C: float = _p("ambient_C", doc="ambient temperature T_amb")
+    ambient_C: float = _p("ambient_C", check=_ambient, doc="ambient temperature T_amb")
     gravity_m_per_s2: float = _popt("gravity_m_per_s2", 9.8, check=_non_negative)
     wind_factor: float = _popt("wind_factor", 1.0, check=_positive,
                                doc="airflow multiplier on the conductance lambda")
@@ -136,8 +191,8 @@ class EnvironmentParams:
 class SupplyParams:
     """Power supply and the safe operating range of the TCAs."""
 
-    supply_voltage_V: float = _popt("supply_voltage_V", 12.0, check=_positive)
-    max_temperature_C: float = _popt("max_temperature_C", 150.0, check=_positive,
+    supply_voltage_V: float = _popt("supply_voltage_V", 12.0, check=_supply)
+    max_temperature_C: float = _popt("max_temperature_C", 150.0, check=_t_max,
                                      doc="T_max, hottest safe TCA temperature")
 
 
@@ -327,7 +382,46 @@ def from_dict(data: Mapping[str, Any], name: str = "custom") -> WristParams:
     desc = data.get("description", "")
     if not isinstance(pname, str) or not isinstance(desc, str):
         raise ParameterError("name/description: expected strings")
-    return WristParams(name=pname, description=desc, **sections)
+    p = WristParams(name=pname, description=desc, **sections)
+    check_consistency(p)
+    return p
+
+
+def check_consistency(p: WristParams) -> None:
+    """Cross-checks between sections of a parameter set read from a file.
+
+    * ``supply.max_temperature_C`` at least :data:`MIN_HEADROOM_K` above the ambient (else
+      the thermal guard can let no power through, and the loop cannot start);
+    * the full-power dissipation ``V^2 / R`` of one TCA in :data:`POWER_RANGE_W` (a
+      resistance in kΩ or mΩ, a voltage in mV);
+    * the steady temperature rise at full power ``V^2 / (R lambda)`` at least 1 K (else
+      no input moves the wrist: a resistance or conductance off by orders of magnitude).
+
+    Raises
+    ------
+    ParameterError
+        Naming both keys and the likely slip.
+    """
+    amb, t_max = p.environment.ambient_C, p.supply.max_temperature_C
+    if t_max < amb + MIN_HEADROOM_K:
+        raise ParameterError(
+            f"supply.max_temperature_C: {t_max:g} °C must be at least {MIN_HEADROOM_K:g} K "
+            f"above environment.ambient_C = {amb:g} °C (T_max is the hottest safe TCA "
+            f"temperature, e.g. 150)")
+    v, r = p.supply.supply_voltage_V, p.tca.resistance_ohm
+    pw = v * v / r
+    lo, hi = POWER_RANGE_W
+    if not lo <= pw <= hi:
+        raise ParameterError(
+            f"tca.resistance_ohm / supply.supply_voltage_V: {v:g} V on {r:g} Ω is "
+            f"{pw:.3g} W per TCA at full duty, outside {lo:g}..{hi:g} W; check that "
+            f"resistance_ohm is in Ω (the paper's TCA: 20) and supply_voltage_V in V (12)")
+    rise = pw / p.tca.conductance_W_per_K
+    if rise < 1.0:
+        raise ParameterError(
+            f"tca.conductance_W_per_K: full power ({pw:.3g} W) would heat a TCA by only "
+            f"{rise:.3g} K above the ambient; check conductance_W_per_K (W/K; the paper's: "
+            f"0.0235) and resistance_ohm")
 
 
 def loads(text: str, name: str = "custom") -> WristParams:
@@ -374,14 +468,53 @@ def load(name_or_path: str | Path) -> WristParams:
     if not path.exists():
         raise ParameterError(
             f"{name_or_path}: no such parameter file or preset (presets: {', '.join(presets())})")
+    text = read_text_file(path, "parameter file")
     try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ParameterError(f"{path}: cannot read: {exc}") from exc
-    try:
-        return loads(text, path.stem)
+        p = loads(text, path.stem)
     except ParameterError as exc:
         raise ParameterError(f"{path}: {exc}") from None
+    return _own_name(p, path)
+
+
+def read_text_file(path: Path, what: str, max_bytes: int = 1 << 20) -> str:
+    """The text of a small UTF-8 file, or a :class:`ParameterError` saying what it is instead.
+
+    Folders, binary files (a NUL byte or invalid UTF-8), files larger than ``max_bytes`` and
+    unreadable files are refused with a message naming the path and the fix.
+    """
+    if path.is_dir():
+        raise ParameterError(f"{path}: is a folder, not a {what}; give a .toml file")
+    try:
+        with path.open("rb") as fh:
+            raw = fh.read(max_bytes + 1)
+    except OSError as exc:
+        raise ParameterError(f"{path}: cannot read the {what}: {exc.strerror or exc}; check "
+                             f"the path and its permissions") from None
+    if len(raw) > max_bytes:
+        raise ParameterError(f"{path}: more than {max_bytes // 1024} KiB: not a {what}")
+    if b"\0" in raw:
+        raise ParameterError(f"{path}: is a binary file, not a {what} (TOML text)")
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ParameterError(f"{path}: is not UTF-8 text (byte {exc.start}): not a {what} "
+                             f"(TOML text)") from None
+
+
+def _own_name(p: WristParams, path: Path) -> WristParams:
+    """A file that kept a shipped preset's ``name`` but changed a value is named after itself.
+
+    A copied and edited preset would otherwise report the preset's name in every metric
+    and plot (``plant twin``) while being another parameter set. A file identical to the
+    preset keeps its name; a file that sets any other name keeps that.
+    """
+    if p.name not in presets() or p.name == path.stem:
+        return p
+    text = (resources.files("tcawrist") / "presets" / f"{p.name}.toml").read_text()
+    if loads(text, p.name) == p:
+        return p
+    return dataclasses.replace(p, name=path.stem, description=(
+        f"edited copy of preset '{p.name}'" + (f": {p.description}" if p.description else "")))
 
 
 def _fmt(v: Any) -> str:

@@ -21,7 +21,9 @@ def register(app: typer.Typer) -> None:
             "--circle-theta", help="Bending angle (deg) of the circle whose frequency limit "
             "is computed.")] = 15.0,
         json_out: Annotated[Path | None, typer.Option(
-            "--json", help="Also write the report as JSON here.")] = None,
+            "--json", help="Also write the report as JSON here (.json).")] = None,
+        overwrite: Annotated[bool, typer.Option(
+            "--overwrite", help="Replace an existing --json file (never the input).")] = False,
     ) -> None:
         """What a parameter set can physically do, against the paper's claims.
 
@@ -35,16 +37,23 @@ def register(app: typer.Typer) -> None:
 
         from tcawrist import params as tp
         from tcawrist.analysis.audit import audit as run_audit
+        from tcawrist.cli.outputs import OutputError, Staged, check_outputs
 
         if not 0 < circle_theta < 60:
-            typer.secho("error: --circle-theta: must be in (0, 60) deg", fg="red", err=True)
-            raise typer.Exit(2)
+            _fail(f"--circle-theta: must be in (0, 60) deg, got {circle_theta:g}")
+        if json_out is not None:
+            if json_out.suffix != ".json":
+                _fail(f"--json: the report file must end in .json, got {json_out}")
+            try:
+                check_outputs([(json_out, "--json")], overwrite=overwrite,
+                              inputs=[Path(params)] if Path(params).is_file() else [])
+            except OutputError as exc:
+                _fail(str(exc))
         try:
             p = tp.load(params)
         except tp.ParameterError as exc:
-            typer.secho(f"error: {exc}", fg="red", err=True)
-            raise typer.Exit(2) from None
-        rep = run_audit(p, circle_theta_deg=circle_theta)
+            _fail(str(exc))
+        rep = run_audit(p, circle_theta_deg=circle_theta)  # a few seconds: no progress bar
         t = Table(title=f"audit of '{p.name}'")
         t.add_column("quantity")
         t.add_column("value", justify="right")
@@ -67,5 +76,13 @@ def register(app: typer.Typer) -> None:
         for claim, ok in rep.claims.items():
             t.add_row(f"paper claim: {claim}", "[green]possible" if ok else "[red]impossible")
         Console().print(t)
-        if json_out:
-            json_out.write_text(json.dumps(rep.as_dict(), indent=2))
+        if json_out is not None:
+            with Staged([json_out], overwrite=overwrite) as st:
+                st.path(json_out).write_text(json.dumps(rep.as_dict(), indent=2) + "\n")
+            typer.echo(f"wrote {json_out}")
+
+
+def _fail(msg: str) -> None:
+    typer.secho(f"error: {msg}", fg=typer.colors.RED, err=True)
+    raise typer.Exit(2)
+

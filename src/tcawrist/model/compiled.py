@@ -5,11 +5,16 @@ CasADi's virtual machine evaluates the wrist ODE in ~10 µs; the generated C cod
 shared library named by the hash of the source, and loads it back with ``casadi.external``.
 The cache lives in ``$TCAWRIST_CACHE`` (default ``~/.cache/tcawrist``). If no C compiler is
 found, or ``TCAWRIST_COMPILE=0`` is set, the functions are returned uncompiled (slower, same
-results) and a warning is logged once.
+results) and a warning is logged once. A cache that cannot be written (read-only, full, a
+file where the folder should be) or holds a library that does not load (truncated,
+corrupt, another machine's) never stops a run: a corrupt library is rebuilt when the
+cache is writable, and otherwise the functions fall back to the interpreter with a
+warning naming the cache.
 """
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import logging
 import os
@@ -25,6 +30,7 @@ __all__ = ["cache_dir", "compile_functions", "compiler_available", "BufferedFunc
 
 log = logging.getLogger(__name__)
 _warned = False
+_reasons: set[str] = set()
 
 
 def cache_dir() -> Path:
@@ -66,6 +72,45 @@ def compile_functions(name: str, functions: list[ca.Function],
             log.warning("no C compiler (or TCAWRIST_COMPILE=0): using CasADi's interpreter")
             _warned = True
         return {f.name(): f for f in functions}
+    try:
+        lib = _build(cc, name, functions, flags)
+    except (OSError, subprocess.SubprocessError) as exc:
+        return _interpreted(functions, f"cannot use the compile cache {cache_dir()} ({exc}); "
+                            f"set TCAWRIST_CACHE to a writable folder")
+    if lib is None:
+        return {f.name(): f for f in functions}
+    try:
+        return _load(lib, functions)
+    except RuntimeError as exc:  # a corrupt or foreign library in the cache
+        log.warning("compiled library %s does not load (%s); rebuilding it", lib,
+                    str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+    try:
+        lib.unlink()
+        lib = _build(cc, name, functions, flags)
+        if lib is None:
+            return {f.name(): f for f in functions}
+        return _load(lib, functions)
+    except (OSError, RuntimeError, subprocess.SubprocessError) as exc:
+        return _interpreted(functions, f"the compile cache {cache_dir()} holds a library "
+                            f"that does not load and cannot be rebuilt ({exc}); delete it "
+                            f"or set TCAWRIST_CACHE to a writable folder")
+
+
+def _interpreted(functions: list[ca.Function], why: str) -> dict[str, ca.Function]:
+    """The uncompiled functions, with a warning (once per reason)."""
+    if why not in _reasons:
+        _reasons.add(why)
+        log.warning("%s: using CasADi's interpreter (same results, slower)", why)
+    return {f.name(): f for f in functions}
+
+
+def _load(lib: Path, functions: list[ca.Function]) -> dict[str, ca.Function]:
+    return {f.name(): ca.external(f.name(), str(lib)) for f in functions}
+
+
+def _build(cc: str, name: str, functions: list[ca.Function],
+           flags: tuple[str, ...]) -> Path | None:
+    """The cached library of ``functions`` (compiled if missing); None if compilation failed."""
     with tempfile.TemporaryDirectory() as tmp:
         src_name = f"{name}.c"
         cg = ca.CodeGenerator(src_name, {"with_header": False})
@@ -80,8 +125,10 @@ def compile_functions(name: str, functions: list[ca.Function],
         src = Path(tmp, src_name).read_bytes()
         digest = hashlib.sha256(src + " ".join(flags).encode()).hexdigest()[:16]
         lib = cache_dir() / f"{name}_{digest}.so"
-        if not lib.exists():
+        if not lib.is_file():
             lib.parent.mkdir(parents=True, exist_ok=True)
+            if not os.access(lib.parent, os.W_OK | os.X_OK):
+                raise PermissionError(errno.EACCES, "not writable", str(lib.parent))
             part = lib.with_suffix(f".{os.getpid()}.part")
             log.info("compiling %s (%d functions) -> %s", name, len(functions), lib)
             try:
@@ -90,9 +137,10 @@ def compile_functions(name: str, functions: list[ca.Function],
             except subprocess.CalledProcessError as exc:
                 log.warning("C compilation failed, using the interpreter: %s",
                             exc.stderr.decode(errors="replace")[-500:])
-                return {f.name(): f for f in functions}
+                part.unlink(missing_ok=True)
+                return None
             os.replace(part, lib)  # atomic: concurrent processes never load a partial file
-    return {f.name(): ca.external(f.name(), str(lib)) for f in functions}
+    return lib
 
 
 class BufferedFunction:
