@@ -32,7 +32,8 @@ from tcawrist.model.lagrangian import (
 )
 from tcawrist.params import WristParams
 
-__all__ = ["WristModel", "Variant", "polar_to_tilt_state", "tilt_to_polar_state"]
+__all__ = ["WristModel", "Variant", "polar_to_tilt_state", "tilt_to_polar_state",
+           "period_function"]
 
 N_X, N_U = 7, 3
 
@@ -72,6 +73,46 @@ def symbolic(variant: Variant, coords: Coords | None = None) -> _Symbolic:
 
 
 @cache
+def _rk4_symbolic(variant: Variant) -> ca.Function:
+    """One classic RK4 step ``(x, u, p, h) -> x+`` of a variant, uncompiled (SX)."""
+    s = symbolic(variant)
+    e, p = s.expr, s.pvec
+    opts = {"cse": True}
+    h = ca.SX.sym("h")
+    f = ca.Function("f", [e.x, e.u, p], [e.xdot], opts)
+    k1 = f(e.x, e.u, p)
+    k2 = f(e.x + h / 2 * k1, e.u, p)
+    k3 = f(e.x + h / 2 * k2, e.u, p)
+    k4 = f(e.x + h * k3, e.u, p)
+    xn = e.x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function(f"wrist_rk4_{variant.tag}", [e.x, e.u, p, h], [xn],
+                       ["x", "u", "p", "h"], ["xf"], opts)
+
+
+@cache
+def period_function(variant: Variant, substeps: int) -> ca.Function:
+    """One control period of ``substeps`` RK4 steps as one compiled function (cached).
+
+    ``(x, u, p, h) -> xf``: the state ``substeps`` steps of length ``h`` later, in the
+    model's coordinates. The substeps run in a loop inside the C code: one call per period
+    instead of ``substeps`` calls through CasADi's virtual machine. It evaluates the same
+    operations as ``substeps`` calls of :attr:`WristModel.rk4_step` (compiled without
+    flags that reorder or contract floating-point operations: on x86-64 the results are
+    bit-identical).
+    """
+    if substeps < 1:
+        raise ValueError(f"substeps must be >= 1, got {substeps}")
+    rk4 = _rk4_symbolic(variant)
+    X, U = ca.MX.sym("x", N_X), ca.MX.sym("u", N_U)
+    P, H = ca.MX.sym("p", rk4.size1_in(2)), ca.MX.sym("h")
+    xf = (rk4 if substeps == 1 else rk4.fold(substeps))(X, U, P, H)
+    name = f"wrist_period_{variant.tag}_rk4x{substeps}"
+    fn = ca.Function(name, [X, U, P, H], [xf], ["x", "u", "p", "h"], ["xf"])
+    return compile_functions(f"tcawrist_{variant.tag}_period{substeps}", [fn],
+                             flags=("-O2",))[name]
+
+
+@cache
 def _functions(variant: Variant) -> dict[str, ca.Function]:
     s = symbolic(variant)
     e, p = s.expr, s.pvec
@@ -80,15 +121,7 @@ def _functions(variant: Variant) -> dict[str, ca.Function]:
     outs = [e.xdot] + [z] * (len(ca.dyn_out()) - 1)  # (ode, alg, quad[, zero]) by version
     dae = ca.Function(f"wrist_dae_{variant.tag}", [t, e.x, ca.SX.sym("z", 0), p, e.u],
                       outs, ca.dyn_in(), ca.dyn_out(), opts)
-    h = ca.SX.sym("h")
-    f = ca.Function("f", [e.x, e.u, p], [e.xdot], opts)
-    k1 = f(e.x, e.u, p)
-    k2 = f(e.x + h / 2 * k1, e.u, p)
-    k3 = f(e.x + h / 2 * k2, e.u, p)
-    k4 = f(e.x + h * k3, e.u, p)
-    xn = e.x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    rk4 = ca.Function(f"wrist_rk4_{variant.tag}", [e.x, e.u, p, h], [xn],
-                      ["x", "u", "p", "h"], ["xf"], opts)
+    rk4 = _rk4_symbolic(variant)
     ode = ca.Function(f"wrist_ode_{variant.tag}", [e.x, e.u, p], [e.xdot],
                       ["x", "u", "p"], ["xdot"], opts)
     aux = ca.Function(f"wrist_aux_{variant.tag}", [e.x, p],
@@ -256,3 +289,7 @@ class WristModel:
     def rk4_step(self) -> ca.Function:
         """Compiled single RK4 step ``(x, u, p, h) -> x+`` in the integration coordinates."""
         return self._fn[f"wrist_rk4_{self.variant.tag}"]
+
+    def rk4_period(self, substeps: int) -> ca.Function:
+        """Compiled control period of ``substeps`` RK4 steps (:func:`period_function`)."""
+        return period_function(self.variant, int(substeps))

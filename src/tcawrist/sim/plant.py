@@ -8,6 +8,8 @@ of the period) and ``t``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from tcawrist.interfaces import Plant, PlantSpec
@@ -50,24 +52,25 @@ class SimulatedPlant:
         self.spec = PlantSpec(dt=self.dt, n_modules=1, n_channels=3, max_power_W=p_max)
         self._p_max = self.spec.max_power_W
         self.t = 0.0
-        self._xi = model.to_internal(model.rest_state())
+        # one compiled call per period (RK4); holds the state in both coordinates
+        self._stepper = self.integrator.stepper()
         self._u = np.zeros(3)
 
     @property
     def state(self) -> np.ndarray:
-        """True polar state ``[theta, phi, dtheta, dphi, T1, T2, T3]``."""
-        return self.model.to_polar(self._xi)
+        """True polar state ``[theta, phi, dtheta, dphi, T1, T2, T3]`` (a copy)."""
+        return self._stepper.x.copy()
 
     def _measure(self) -> np.ndarray:
-        x = self.state
-        return np.asarray(self.sensor.measure(float(x[0]), float(x[1])))
+        x = self._stepper.x
+        return np.array(self.sensor.measure(float(x[0]), float(x[1])))
 
     def reset(self, x0: np.ndarray | None = None) -> np.ndarray:
         """Set the true state (default: at rest, straight, ambient) and the clock to 0."""
         x0 = self.model.rest_state() if x0 is None else np.asarray(x0, dtype=float)
         if x0.shape != (7,):
             raise ValueError(f"x0 must have 7 entries, got shape {x0.shape}")
-        self._xi = self.model.to_internal(x0)
+        self._stepper.reset(self.model.to_internal(x0))
         self.t = 0.0
         self._u = np.zeros(3)
         self.sensor.reset(self.seed)
@@ -76,14 +79,14 @@ class SimulatedPlant:
     def apply(self, u: np.ndarray) -> np.ndarray:
         """Hold ``u`` (W) over the coming period; returns it clipped to ``[0, P_max]``."""
         u = np.asarray(u, dtype=float)
-        if u.shape != (3,) or not np.all(np.isfinite(u)):
+        if u.shape != (3,) or not all(map(math.isfinite, u.tolist())):
             raise ValueError(f"u must be 3 finite powers in W, got {u!r}")
         self._u = np.minimum(np.maximum(u, 0.0), self._p_max)
         return self._u.copy()
 
     def advance(self) -> np.ndarray:
         """Integrate one period under the applied powers; return the IMU reading at its end."""
-        self._xi = self.integrator.step(self._xi, self._u)
+        self._stepper.advance(self._u)
         self.t += self.dt
         return self._measure()
 

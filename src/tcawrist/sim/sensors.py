@@ -58,6 +58,8 @@ class ImuSensor:
         self.model = model or ImuModel()
         self._rng = np.random.default_rng(seed)
         self._buf: deque[tuple[float, float]] = deque()
+        self._checked: ImuModel | None = None  # the model `_perfect` was computed for
+        self._perfect = False
 
     def reset(self, seed: int | None = None) -> None:
         """Clear the latency buffer (and reseed if asked)."""
@@ -68,7 +70,9 @@ class ImuSensor:
     def measure(self, theta: float, phi: float) -> tuple[float, float]:
         """Return the measured ``(theta, phi)`` (rad) for the true pose."""
         m = self.model
-        if m.is_perfect:
+        if m is not self._checked:  # `is_perfect` compares dataclasses: once per model
+            self._checked, self._perfect = m, m.is_perfect
+        if self._perfect:
             return theta, phi
         d = math.radians(1.0)
         px = theta * math.cos(phi) + m.bias_deg[0] * d + m.noise_deg * d * self._rng.normal()
