@@ -58,6 +58,10 @@ class PidGains:
         Power added to every channel (W), 0 by default.
     derivative
         Differentiate the measurement (default) or the error.
+    derivative_filter_s
+        Time constant of a first-order low-pass filter on the D term (s); 0 (the paper's):
+        none. With IMU noise an unfiltered D term is mostly noise (0.2° is ~0.18 mm of
+        length, ~8.6 W of the paper's P term).
     """
 
     kp_W_per_mm: float = 48.0
@@ -65,9 +69,20 @@ class PidGains:
     kd_W_s_per_mm: float = 7.2
     bias_W: float = 0.0
     derivative: Derivative = Derivative.MEASUREMENT
+    derivative_filter_s: float = 0.0
+
+    @classmethod
+    def tuned(cls, record: str = "pid_tuned.json") -> PidGains:
+        """The gains tuned on the nominal `calibrated` twin (scripts/tune_pid.py)."""
+        import json
+        from importlib import resources
+
+        d = json.loads((resources.files("tcawrist") / "presets" / record).read_text())
+        return cls(**d["gains"])
 
     def __post_init__(self) -> None:
-        for name in ("kp_W_per_mm", "ki_W_per_mm_s", "kd_W_s_per_mm", "bias_W"):
+        for name in ("kp_W_per_mm", "ki_W_per_mm_s", "kd_W_s_per_mm", "bias_W",
+                     "derivative_filter_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"PidGains.{name}: must be finite and >= 0, got {v!r}")
@@ -109,6 +124,7 @@ class PidController:
         """Zero the integrators and forget the previous sample."""
         self.integral_mm_s = np.zeros(3)
         self._prev: np.ndarray | None = None
+        self._d = np.zeros(3)
 
     def lengths_mm(self, theta: float, phi: float) -> np.ndarray:
         """TCA lengths (mm) at a pose (inverse kinematics, Eqs. 4-6)."""
@@ -125,6 +141,9 @@ class PidController:
         track = meas if g.derivative is Derivative.MEASUREMENT else e
         d = np.zeros(3) if self._prev is None else (track - self._prev) / self.dt
         self._prev = track
+        if g.derivative_filter_s > 0:
+            self._d = self._d + self.dt / (g.derivative_filter_s + self.dt) * (d - self._d)
+            d = self._d
         base = g.bias_W + g.kp_W_per_mm * e + g.kd_W_s_per_mm * d
         cand = self.integral_mm_s + e * self.dt
         raw = base + g.ki_W_per_mm_s * cand

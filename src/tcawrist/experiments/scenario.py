@@ -43,6 +43,9 @@ class ControllerKind(StrEnum):
     """Which controller runs; every name says what it is."""
 
     PID_PAPER = "pid-paper"  #: the paper's per-TCA PID with its printed gains
+    #: the same PID with a derivative filter, gains tuned on the nominal twin
+    #: (scripts/tune_pid.py, presets/pid_tuned.json)
+    PID_TUNED = "pid-tuned"
     NMPC_PAPER = "nmpc-paper"  #: the paper's NMPC: open-loop temperature estimate
     NMPC_EKF = "nmpc-ekf"  #: NMPC with the temperature EKF (conductance scale, pose offset)
     #: NMPC whose EKF also learns the thermal mass and predicts with what it learned
@@ -96,10 +99,11 @@ def make_controller(kind: ControllerKind | str, model_params: WristParams,
 
     kind = ControllerKind.parse(kind) if not isinstance(kind, ControllerKind) else kind
     model = WristModel(model_params)
-    if kind is ControllerKind.PID_PAPER:
-        from tcawrist.control.pid import PidController
+    if kind.family == "pid":
+        from tcawrist.control.pid import PidController, PidGains
 
-        return PidController(model, dt=dt)
+        gains = PidGains.tuned() if kind is ControllerKind.PID_TUNED else PidGains()
+        return PidController(model, gains, dt=dt)
     from tcawrist.control.nmpc import NmpcController
     from tcawrist.control.nmpc_config import EstimatorKind, NmpcConfig
 
@@ -291,13 +295,14 @@ class Scenario:
 
     def describe(self) -> dict[str, Any]:
         """What runs, in words: controller variant, its model and estimator, the plant."""
-        est = {"pid": "none (PID on measured lengths)",
+        est = {"pid-paper": "none (PID on measured lengths, the paper's gains)",
+               "pid-tuned": "none (PID on measured lengths, tuned gains, filtered D)",
                "nmpc-paper": "open-loop thermal model (the paper's)",
                "nmpc-ekf": "EKF of temperatures, conductance scale and pose offset",
                "nmpc-adaptive": "adaptive EKF: temperatures, conductance and thermal-mass "
                                 "scales, pose offset; the prediction model follows them"}
         return {"controller": self.controller.value,
-                "estimator": est.get(self.controller.value, est["pid"]),
+                "estimator": est[self.controller.value],
                 "model_params": self.model.name,
                 "plant_params": (self.plant.name if self.plant is not None
                                  else f"{self.model.name}+twin"),

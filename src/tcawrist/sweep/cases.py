@@ -372,7 +372,8 @@ def resolve(inputs: Mapping[str, Any], root: Path | None = None) -> Any:
                     lead_in_s=float(inputs["lead_in_s"]), cycles=float(inputs["cycles"]),
                     duration_s=None if duration is None else float(duration),
                     seed=int(inputs["seed"]), dt_s=float(inputs["dt_s"]),
-                    method=str(inputs["method"]), start=Start(inputs["start"]))
+                    method=str(inputs["method"]), start=Start(inputs["start"]),
+                    guard_model_error=float(inputs.get("guard_model_error", 0.0)))
 
 
 def run_scenario(scenario: Any) -> dict[str, Any]:

@@ -73,6 +73,7 @@ SCENARIO_DEFAULTS: dict[str, Any] = {
     "ambient_C": None,        # default: the parameter sets' own ambient
     "wind_factor": 1.0,
     "imu_noise_deg": 0.0,
+    "guard_model_error": 0.0,  # the thermal guard stays safe for TCAs this much worse
     "lead_in_s": 30.0,
     "cycles": 1.0,
     "seed": 0,
@@ -94,6 +95,10 @@ def _lo(bound: float, strict: bool) -> Any:
 
 def _payload(v: float) -> str | None:
     return None if 0.0 <= v <= 1.0 else "must be in [0, 1] kg"
+
+
+def _model_error(v: float) -> str | None:
+    return None if 0.0 <= v < 1.0 else "must be in [0, 1): a relative model error"
 
 
 def _count(v: int) -> str | None:
@@ -132,6 +137,7 @@ _FIELDS: dict[str, _Field] = {
     "cycles": _Field("float", _lo(0.0, True)),
     "seed": _Field("int", _lo(0.0, False)),
     "dt_s": _Field("float", _lo(0.0, True)),
+    "guard_model_error": _Field("float", _model_error),
 }
 _NORMAL_SIGMAS = 4.0  # a normal draw must stay in its domain out to this many std
 
