@@ -237,6 +237,31 @@ def test_formulations_agree_and_mass_matrix_is_spd() -> None:
         assert np.allclose(m.dynamics(x, u), xa.ravel(), rtol=1e-12, atol=1e-12)
 
 
+def test_kinetic_energy_of_the_chain_from_finite_differences_of_the_frames() -> None:
+    """Independent of the symbolic chain: plates' velocities and body rates from d(frames)/dt."""
+    w = params.load("mini").replace(mass={"link_mass_kg": 1e-12,
+                                          "link_inertia_kg_m2": (1e-15, 1e-15, 1e-15)})
+    arm = uniform_arm(3, w, counts=(3, 2, 1), base_mass_kg=0.02, mounted_mass_kg=0.01)
+    m = ArmModel(arm)
+    r, M = w.geometry.plate_radius_m, w.mass.plate_mass_kg
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        q = m.rest_state(np.radians(rng.uniform(0, 35, 3)), rng.uniform(0, 2 * math.pi, 3))[:6]
+        dq = rng.normal(0, 0.5, 6)
+        eps = 1e-6
+        (Rp, Pp), (Rm, Pm) = m.plate_frames(q + eps * dq), m.plate_frames(q - eps * dq)
+        R, _ = m.plate_frames(q)
+        E = 0.0
+        for i in range(3):
+            v = (Pp[i] - Pm[i]) / (2 * eps)
+            W = R[i].T @ (Rp[i] - Rm[i]) / (2 * eps)  # skew body rate
+            om = np.array([W[2, 1], W[0, 2], W[1, 0]])
+            disc = M + (0.02 if i < 2 else 0.0)  # the next module's base rides on plate i
+            E += 0.5 * (disc + 0.01) * v @ v
+            E += 0.5 * disc * r * r * (om[0] ** 2 + om[1] ** 2 + 2 * om[2] ** 2) / 4
+        assert 0.5 * dq @ m.mass_matrix(q) @ dq == pytest.approx(E, rel=1e-7)
+
+
 #: measured drift over 3 s (Adams, rtol 1e-11): ~1e-10 J, against ~5e-3 J exchanged
 ENERGY_DRIFT_J = 1e-8
 
