@@ -112,3 +112,55 @@ def test_theta_limit_is_inclusive(app, tmp_path):
               "--out", str(out))
     assert res.exit_code == 0, res.output
     assert out.stat().st_size > 0
+
+
+# --------------------------------------------------------------------- --replay (live view)
+def _closed_loop_log(tmp_path, n: int = 40):
+    from tcawrist.sim.result import log_columns, write_columns
+
+    t = 0.1 * np.arange(n)
+    cols = {c: np.zeros(n) for c in log_columns()}
+    cols["t_s"] = t
+    cols["theta_deg"] = cols["meas_theta_deg"] = np.full(n, 4.0)
+    cols["ref_theta_deg"] = np.full(n, 5.0)
+    cols["phi_deg"] = cols["meas_phi_deg"] = cols["ref_phi_deg"] = 9.0 * t
+    for i in range(3):
+        cols[f"T{i + 1}_C"] = cols[f"T{i + 1}_est_C"] = np.full(n, 30.0)
+    return write_columns(cols, tmp_path / "loop.parquet")
+
+
+@pytest.fixture
+def headless(monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+
+
+def test_replay_writes_the_live_view_frame_and_gif(app, tmp_path, headless):
+    log = _closed_loop_log(tmp_path)
+    png, gif = tmp_path / "frame.png", tmp_path / "replay.gif"
+    res = run(app, "--log", str(log), "--replay", "--out", str(png), "--gif", str(gif),
+              "--max-frames", "3")
+    assert res.exit_code == 0, res.output
+    with Image.open(png) as im:
+        assert im.size == (1100, 760)
+    with Image.open(gif) as im:
+        assert im.n_frames == 3
+    assert "3 live-view frames of 40 rows" in res.output
+
+
+@pytest.mark.parametrize(("args", "names"), [
+    (["--replay"], ["--replay", "--log"]),
+    (["--replay", "--log", "LOG"], ["--gif", "--out", "display"]),
+    (["--replay", "--log", "LOG", "--out", "x.jpg"], ["--out", ".png"]),
+    (["--replay", "--log", "LOG", "--gif", "x.mp4"], ["--gif", ".gif"]),
+    (["--replay", "--log", "LOG", "--theta", "3"], ["--theta", "--replay"]),
+    (["--replay", "--log", "LOG", "--gif", "a.gif", "--speed", "0"], ["--speed"]),
+])
+def test_replay_rejects_bad_options(app, tmp_path, monkeypatch, headless, args, names):
+    log = _closed_loop_log(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    res = run(app, *[str(log) if a == "LOG" else a for a in args])
+    assert res.exit_code == 2, res.output
+    for name in names:
+        assert name in res.output
+    assert not list(tmp_path.glob("*.gif")) and not list(tmp_path.glob("*.png"))

@@ -1,4 +1,6 @@
-"""``tcawrist show``: draw a wrist pose (PNG/PDF/SVG) or animate a logged run (GIF).
+"""``tcawrist show``: draw a wrist pose (PNG/PDF/SVG), animate a logged run (GIF), or replay
+a run through the live view (``--replay``: a window, a GIF of the live view, or its last
+frame as an image; :mod:`tcawrist.viz.live`).
 
 Registered on the main app by :func:`register`; matplotlib is imported inside the command,
 so ``tcawrist --help`` stays instant.
@@ -43,9 +45,22 @@ def show(
     max_frames: Annotated[int, typer.Option(
         "--max-frames", help="Largest number of animation frames; longer runs are "
         "subsampled evenly.")] = 200,
+    replay: Annotated[bool, typer.Option(
+        "--replay", help="With --log: play the run (or a live-view recording) through the "
+        "live view: top view, theta/phi against reference, temperatures, powers. In a "
+        "window when a display exists; --gif writes the live view's frames, --out its "
+        "last frame (.png/.pdf/.svg).")] = False,
+    speed: Annotated[float, typer.Option(
+        "--speed", help="With --replay in a window: run seconds per wall-clock second.")
+    ] = 10.0,
 ) -> None:
-    """Draw the wrist at a pose (--theta/--phi in degrees) or animate a logged run (--log)."""
+    """Draw the wrist at a pose (--theta/--phi in degrees), animate a logged run (--log), or
+    replay it through the live view (--log ... --replay)."""
     from tcawrist import params as params_mod
+
+    if replay:
+        _replay(log, gif, out, theta, phi, fps, max_frames, speed, params)
+        return
 
     if log is None:
         if gif is not None:
@@ -112,6 +127,64 @@ def show(
     written = animate_log(p, result, target, fps=fps, max_frames=max_frames)
     typer.echo(f"wrote {written} ({n} frames of {len(result.t)} samples, "
                f"t = {result.t[0]:g}-{result.t[-1]:g} s)")
+
+
+def _replay(log: Path | None, gif: Path | None, out: Path | None, theta: float | None,
+            phi: float | None, fps: float, max_frames: int, speed: float, params: str) -> None:
+    """``--replay``: check the options, then play the log through the live view."""
+    from tcawrist import params as params_mod
+    from tcawrist.viz.live import display_available
+
+    if log is None:
+        _fail("--replay needs --log (the run or recording to replay)")
+    if theta is not None or phi is not None:
+        _fail("--theta/--phi draw one pose; they cannot be combined with --replay")
+    if log.suffix.lower() not in _LOG_SUFFIXES:
+        _fail(f"--log: {log} must end in {' or '.join(_LOG_SUFFIXES)}")
+    if not log.is_file():
+        _fail(f"--log: no such file {log}")
+    if gif is not None and gif.suffix.lower() != ".gif":
+        _fail(f"--gif: {gif} must end in .gif")
+    if out is not None:
+        from tcawrist.viz.plots import IMAGE_SUFFIXES
+
+        if out.suffix.lower() not in IMAGE_SUFFIXES:
+            _fail(f"--out: {out} must end in {', '.join(IMAGE_SUFFIXES)}")
+    for name, target in (("--gif", gif), ("--out", out)):
+        if target is not None and not target.parent.is_dir():
+            _fail(f"{name}: folder {target.parent} does not exist")
+    if not (math.isfinite(fps) and fps > 0):
+        _fail(f"--fps: must be > 0, got {fps:g}")
+    if not (math.isfinite(speed) and speed > 0):
+        _fail(f"--speed: must be > 0, got {speed:g}")
+    if max_frames < 1:
+        _fail(f"--max-frames: must be >= 1, got {max_frames}")
+    window = gif is None and out is None
+    if window and not display_available():
+        _fail("--replay: no display for a window; write the replay with --gif REPLAY.gif "
+              "or its last frame with --out FRAME.png")
+    try:
+        p = params_mod.load(params)
+    except params_mod.ParameterError as exc:
+        _fail(f"--params: {exc}")
+
+    from tcawrist.sim.result import LogError
+    from tcawrist.viz.live import replay as replay_log
+
+    try:
+        rep = replay_log(log, gif=gif, out=out, window=window, speed=speed, fps=fps,
+                         max_frames=max_frames, t_max_C=p.supply.max_temperature_C)
+    except LogError as exc:
+        _fail(f"--log: {exc}")
+    span = f"t = 0-{rep['t_end_s']:g} s"
+    if gif is not None:
+        typer.echo(f"wrote {gif} ({rep['frames']} live-view frames of {rep['rows']} rows, "
+                   f"{span})")
+    if out is not None:
+        typer.echo(f"wrote {out} (live view at the end of the run, {rep['rows']} rows, "
+                   f"{span})")
+    if window:
+        typer.echo(f"replayed {log} ({rep['rows']} rows, {span}) at {speed:g}x")
 
 
 def register(app: typer.Typer) -> None:

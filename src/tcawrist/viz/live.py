@@ -42,7 +42,6 @@ from typing import Any
 import numpy as np
 
 from tcawrist.sim.result import LogError, write_columns
-from tcawrist.viz.plots import break_wraps
 from tcawrist.viz.wrist3d import TCA_COLORS
 
 __all__ = ["LiveView", "replay", "read_columns", "display_available", "REFERENCE_COLOR",
@@ -56,6 +55,15 @@ ACHIEVED_COLOR = "#9467bd"
 FIGURE_SIZE_IN = (11.0, 7.6)
 FIGURE_DPI = 100
 _REQUIRED = ("t_s", "ref_theta_deg", "ref_phi_deg")
+
+
+def _unwrap_deg(a: np.ndarray) -> np.ndarray:
+    """``phi`` (degrees) without its 360° jumps (NaN-safe), so a circle plots as a ramp."""
+    out = np.asarray(a, float).copy()
+    ok = np.isfinite(out)
+    if ok.sum() >= 2:
+        out[ok] = np.unwrap(out[ok], period=360.0)
+    return out
 
 
 def display_available() -> bool:
@@ -176,7 +184,7 @@ class LiveView:
             fig = Figure(figsize=FIGURE_SIZE_IN, dpi=FIGURE_DPI)
             FigureCanvasAgg(fig)
         gs = fig.add_gridspec(3, 2, width_ratios=(1.0, 1.35), left=0.06, right=0.98,
-                              bottom=0.07, top=0.92, wspace=0.22, hspace=0.38)
+                              bottom=0.07, top=0.90, wspace=0.22, hspace=0.38)
         axes = {"top": fig.add_subplot(gs[0:2, 0]), "power": fig.add_subplot(gs[2, 0]),
                 "theta": fig.add_subplot(gs[0, 1]), "phi": fig.add_subplot(gs[1, 1]),
                 "temperature": fig.add_subplot(gs[2, 1])}
@@ -184,9 +192,8 @@ class LiveView:
         ax.set_aspect("equal", adjustable="box")
         ax.set_xlabel("θ cos φ (°)")
         ax.set_ylabel("θ sin φ (°)")
-        ax.set_title("top view", fontsize=10)
         axes["theta"].set_ylabel("θ (°)")
-        axes["phi"].set_ylabel("φ (°)")
+        axes["phi"].set_ylabel("φ (°, unwrapped)")
         axes["temperature"].set_ylabel("T (°C)")
         axes["temperature"].set_xlabel("t (s)")
         axes["power"].set_ylabel("P (W)")
@@ -203,7 +210,7 @@ class LiveView:
         (L["top_pose"],) = ax["top"].plot([], [], label="achieved", **ach_kw)
         (L["top_now"],) = ax["top"].plot([], [], "o", color=ACHIEVED_COLOR, ms=7)
         ax["top"].plot([0], [0], "+", color="0.4")
-        ax["top"].legend(loc="upper right", fontsize=8)
+        self._top_legend = ax["top"].legend(loc="upper right", fontsize=8)
         for name in ("theta", "phi"):
             (L[f"{name}_ref"],) = ax[name].plot([], [], **ref_kw)
             (L[f"{name}_pose"],) = ax[name].plot([], [], **ach_kw)
@@ -214,11 +221,15 @@ class LiveView:
                                                            ls="--")
             (L[f"P{i + 1}"],) = ax["power"].plot([], [], color=c, lw=1.2,
                                                  drawstyle="steps-post", label=f"P{i + 1}")
+        ax["temperature"].plot([], [], color="0.4", lw=1.0, ls="--", label="estimate")
         if self.t_max_C is not None:
-            ax["temperature"].axhline(self.t_max_C, color="0.3", ls=":", lw=1.0)
+            ax["temperature"].axhline(self.t_max_C, color="0.3", ls=":", lw=1.0,
+                                      label="T_max")
+        ax["temperature"].legend(loc="upper left", fontsize=7, ncol=5)
         ax["power"].legend(loc="upper right", fontsize=7, ncol=3)
-        self._status = self.figure.text(0.06, 0.955, "", fontsize=11, family="monospace")
-        self.figure.suptitle(self.title, x=0.98, y=0.975, ha="right", fontsize=10)
+        self.figure.text(0.06, 0.975, self.title, fontsize=10, va="top")
+        self._status = self.figure.text(0.06, 0.94, "", fontsize=11, family="monospace",
+                                        va="top")
 
     # ------------------------------------------------------------------ data
     @property
@@ -296,12 +307,12 @@ class LiveView:
         L["top_ref"].set_data(rth * np.cos(rph * rad), rth * np.sin(rph * rad))
         px, py = th * np.cos(ph * rad), th * np.sin(ph * rad)
         L["top_pose"].set_data(px, py)
-        L["top_pose"].set_label("achieved (true)" if true else "measured")
+        self._top_legend.get_texts()[1].set_text("achieved (true)" if true else "measured")
         L["top_now"].set_data(px[-1:], py[-1:])
         L["theta_ref"].set_data(t, rth)
         L["theta_pose"].set_data(t, th)
-        L["phi_ref"].set_data(t, break_wraps(rph))
-        L["phi_pose"].set_data(t, break_wraps(ph))
+        L["phi_ref"].set_data(t, _unwrap_deg(rph))
+        L["phi_pose"].set_data(t, _unwrap_deg(ph))
         hot = []
         for i in range(3):
             tc, te, pc = (c.get(f"T{i + 1}_C"), c.get(f"T{i + 1}_est_C"),
