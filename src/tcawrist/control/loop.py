@@ -303,6 +303,10 @@ class _InvalidOutputError(Exception):
     pass
 
 
+#: Periods of preview sampled per call of ``reference.at`` (bounded memory on long runs).
+_PREVIEW_BLOCK = 256
+
+
 def run_closed_loop(controller: Controller, plant: Plant, reference: Any, duration: float,
                     *, guard: ThermalGuard | None = None, x0: np.ndarray | None = None,
                     initial_temperatures: Any = None, memory: ThermalMemory | None = None,
@@ -441,6 +445,9 @@ def run_closed_loop(controller: Controller, plant: Plant, reference: Any, durati
         if stop is not None:
             stop()
         raise LoopError(f"the plant failed to start: {type(exc).__name__}: {exc}") from exc
+    # the preview of _PREVIEW_BLOCK periods at a time, in one call of `reference.at`
+    n_prev = 0 if preview_times is None else preview_times.size
+    block_start, block_end, block = 0, 0, np.zeros((0, n_prev, 2))
     try:
         while k < n:
             idx = int(round(plant.t / dt))
@@ -450,8 +457,13 @@ def run_closed_loop(controller: Controller, plant: Plant, reference: Any, durati
             record(k, idx, meas)
             preview = None
             if preview_times is not None:
-                pth, pph = reference.at(t + preview_times)
-                preview = np.column_stack([pth, pph])
+                if not block_start <= idx < block_end:
+                    block_start, block_end = idx, min(idx + _PREVIEW_BLOCK, n)
+                    ids = np.arange(block_start, block_end)
+                    pth, pph = reference.at(((ids * dt)[:, None] + preview_times).ravel())
+                    block = np.stack([np.asarray(pth, float), np.asarray(pph, float)],
+                                     axis=-1).reshape(ids.size, n_prev, 2)
+                preview = block[idx - block_start].copy()
             ref = Reference(float(ref_th[idx]), float(ref_ph[idx]), preview)
             c0 = time.perf_counter()
             try:
@@ -461,7 +473,7 @@ def run_closed_loop(controller: Controller, plant: Plant, reference: Any, durati
                 except ValueError as exc:
                     raise _InvalidOutputError(str(exc)) from None
                 stat, st = rec.status, float(rec.solve_time_s)
-                if not np.all(np.isfinite(u)):
+                if not all(map(math.isfinite, u.tolist())):
                     events.append(LoopEvent(k, t, EventKind.NONFINITE_OUTPUT,
                                             f"controller returned u = {u.tolist()}; the guard "
                                             f"sends 0 W on the non-finite channels"))

@@ -122,7 +122,7 @@ class ThermalGuard:
     def limit(self) -> np.ndarray:
         """Largest power per channel (W) for the coming period, in ``[0, P_max]``."""
         cap = self.thermal.power_bound(self.temperatures, self.t_max - self.margin_K)
-        return np.clip(cap, 0.0, self.p_max)
+        return np.minimum(np.maximum(cap, 0.0), self.p_max)  # np.clip, without its overhead
 
     def predict(self, u: Any) -> np.ndarray:
         """Temperatures (°C) one period after holding ``u`` (W), without updating."""
@@ -134,11 +134,16 @@ class ThermalGuard:
         Does not advance the estimate: call :meth:`advance` with what the plant applied.
         """
         req = np.asarray(u, float).reshape(self.n)
-        finite = np.isfinite(req)
-        want = np.where(finite, req, 0.0)
-        safe = np.minimum(np.clip(want, 0.0, self.p_max), self.limit())
-        self.clipped = ~finite | (np.abs(safe - want) > 1e-12)
-        self.clip_count += int(self.clipped.sum())
+        if all(map(math.isfinite, req.tolist())):  # the common case, on plain floats
+            want = req
+            safe = np.minimum(np.minimum(np.maximum(want, 0.0), self.p_max), self.limit())
+            self.clipped = np.abs(safe - want) > 1e-12
+        else:
+            finite = np.isfinite(req)
+            want = np.where(finite, req, 0.0)
+            safe = np.minimum(np.minimum(np.maximum(want, 0.0), self.p_max), self.limit())
+            self.clipped = ~finite | (np.abs(safe - want) > 1e-12)
+        self.clip_count += int(np.count_nonzero(self.clipped))
         return safe
 
     def advance(self, u_applied: Any) -> np.ndarray:
