@@ -14,8 +14,8 @@ import numpy as np
 
 from tcawrist.sim.result import SimResult
 
-__all__ = ["IdentificationError", "IdentData", "prepare", "MIN_THERMAL_CONSTANTS",
-           "EXCITATION_W"]
+__all__ = ["IdentificationError", "IdentData", "Preprocessing", "prepare", "resample_uniform",
+           "decimate", "check_pose_units", "MIN_THERMAL_CONSTANTS", "EXCITATION_W"]
 
 #: The log (training part) must cover this many thermal time constants to fit C_th, lambda.
 MIN_THERMAL_CONSTANTS = 3.0
@@ -83,21 +83,150 @@ def tilt_of(theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
     return np.column_stack([s * np.cos(phi), s * np.sin(phi)])
 
 
-def prepare(log: SimResult, holdout: float = 0.3) -> IdentData:
-    """Check a log's sampling and split it into a fitted and a held-out part.
+@dataclass(frozen=True)
+class Preprocessing:
+    """What :func:`prepare` did to a log before fitting (reported with the fit).
 
-    Parameters
+    Attributes
     ----------
-    log
-        A log as returned by :func:`tcawrist.sim.read_log` (which already rejects missing
-        columns, NaN rows and non-increasing time).
-    holdout
-        Fraction of the samples, at the end, kept for validation (0 <= holdout < 0.9).
+    rows
+        Rows of the log.
+    resampled
+        Whether the log was put on a uniform grid (jitter or deadline misses).
+    period_range_s
+        Smallest and largest logged sample period (s).
+    missing_periods
+        Grid periods with no logged row (deadline misses), filled by the resampling.
+    decimation
+        Grid periods per fitted sample (1: none).
+    notes
+        One line per step, for the output.
+    """
+
+    rows: int
+    resampled: bool = False
+    period_range_s: tuple[float, float] = (math.nan, math.nan)
+    missing_periods: int = 0
+    decimation: int = 1
+    notes: tuple[str, ...] = ()
+
+    def to_dict(self) -> dict[str, object]:
+        """JSON-ready form."""
+        return {"rows": self.rows, "resampled": self.resampled,
+                "period_range_s": list(self.period_range_s),
+                "missing_periods": self.missing_periods, "decimation": self.decimation,
+                "notes": list(self.notes)}
+
+
+def _period(t: np.ndarray) -> float:
+    """The nominal sample period: the median step (the most common one on a rig)."""
+    return float(np.median(np.diff(t)))
+
+
+def resample_uniform(t: np.ndarray, tilt: np.ndarray, temps: np.ndarray, u: np.ndarray,
+                     dt: float, max_gap_periods: float, source: str = "log"
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    """Put a jittered log with missing rows on the uniform grid ``t0 + k dt``.
+
+    * **Powers** are piecewise constant (row ``j`` is applied from ``t[j]`` until the next
+      row): each grid period gets the time-weighted mean of that step function over it,
+      which is exactly the logged power where the rows lie on the grid and conserves the
+      energy of every period otherwise (the thermal model is linear in the power).
+    * **Pose** (tilt coordinates, regular at ``theta = 0``) and **temperatures** are
+      interpolated linearly between the logged samples.
+    * A gap longer than ``max_gap_periods`` periods is an error: the device's command
+      watchdog may have cut the power in it, and the pose in between is unknown.
+
+    Returns
+    -------
+    t, tilt, temps, u, missing
+        The gridded data and the number of grid periods without a logged row.
 
     Raises
     ------
     IdentificationError
-        Non-uniform sampling, too few samples, negative powers, or a bad ``holdout``.
+        A gap longer than ``max_gap_periods`` periods.
+    """
+    steps = np.diff(t)
+    worst = int(np.argmax(steps))
+    if steps[worst] > max_gap_periods * dt:
+        raise IdentificationError(
+            f"{source}: a gap of {steps[worst]:.3g} s ({steps[worst] / dt:.1f} sample "
+            f"periods of {dt:.4g} s) between rows {worst + 1} and {worst + 2} at t = "
+            f"{t[worst]:.6g} s is longer than the {max_gap_periods:g} periods the resampling "
+            f"bridges (the power in it is unknown: the device's watchdog may have cut it); "
+            f"cut the log there, or allow longer gaps with --max-gap")
+    n = int(math.floor((t[-1] - t[0]) / dt + 1e-6)) + 1
+    g = t[0] + dt * np.arange(n)
+    # cumulative energy of the step function at any time, then per grid period
+    E = np.concatenate([np.zeros((1, u.shape[1])), np.cumsum(u[:-1] * steps[:, None], axis=0)])
+
+    def energy(tq: np.ndarray) -> np.ndarray:
+        j = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, t.size - 1)
+        return E[j] + u[j] * (tq - t[j])[:, None]
+
+    Eg = energy(g)
+    ug = np.empty((n, u.shape[1]))
+    ug[:-1] = np.diff(Eg, axis=0) / dt
+    ug[-1] = u[-1]
+    tilt_g = np.column_stack([np.interp(g, t, tilt[:, i]) for i in range(2)])
+    temps_g = np.full((n, temps.shape[1]), np.nan)
+    for i in range(temps.shape[1]):
+        ok = np.isfinite(temps[:, i])
+        if ok.sum() >= 2:
+            temps_g[:, i] = np.interp(g, t[ok], temps[ok, i], left=np.nan, right=np.nan)
+    occupied = np.unique(np.clip(np.round((t - t[0]) / dt).astype(int), 0, n - 1)).size
+    return g, tilt_g, temps_g, ug, n - occupied
+
+
+def decimate(t: np.ndarray, tilt: np.ndarray, temps: np.ndarray, u: np.ndarray, q: int
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Keep every ``q``-th sample; the power of a kept period is the mean over its ``q``.
+
+    The pose and temperatures are sampled (not averaged: an average would lag), the
+    powers averaged over the block they are held for, so the energy of every decimated
+    period is kept.
+    """
+    n = (t.size - 1) // q * q + 1
+    u_blocks = u[: n - 1].reshape(-1, q, u.shape[1]).mean(axis=1)
+    ud = np.vstack([u_blocks, u[n - 1:n]])
+    return t[:n:q], tilt[:n:q], temps[:n:q], ud
+
+
+def prepare(log: SimResult, holdout: float = 0.3, *, max_power_W: float | None = None,
+            max_samples: int | None = None, max_gap_periods: float = 4.0,
+            time_constant_s: float | None = None
+            ) -> tuple[IdentData, Preprocessing]:
+    """Check a log, put it on a uniform grid, bound its size and split it.
+
+    Parameters
+    ----------
+    log
+        A log as returned by :func:`tcawrist.ident.logs.read_ident_log` or
+        :func:`tcawrist.sim.read_log` (which reject missing columns, NaN rows and
+        non-increasing time).
+    holdout
+        Fraction of the samples, at the end, kept for validation (0 <= holdout < 0.9).
+    max_power_W
+        The channel's largest possible power (``V^2/R``); a power above it is a spike or a
+        unit slip and an error.
+    max_samples
+        Memory bound: a longer log is decimated (see :func:`decimate`) to at most this many
+        samples, with a note.
+    max_gap_periods
+        Longest gap (in sample periods) the resampling bridges.
+    time_constant_s
+        Thermal time constant of the start model, to warn when decimation comes close to it.
+
+    Returns
+    -------
+    IdentData, Preprocessing
+
+    Raises
+    ------
+    IdentificationError
+        Too few samples, negative or impossible powers, a gap too long to bridge, a bad
+        ``holdout``.
     """
     src = str(log.meta.get("source", "log"))
     if not 0.0 <= holdout < 0.9:
@@ -107,27 +236,57 @@ def prepare(log: SimResult, holdout: float = 0.3) -> IdentData:
     if t.size < MIN_SAMPLES:
         raise IdentificationError(f"{src}: too short: {t.size} samples; identification needs "
                                   f"at least {MIN_SAMPLES} fitted samples")
-    steps = np.diff(t)
-    dt = float(np.median(steps))
-    dev = np.abs(steps - dt)
-    if dev.max() > DT_TOLERANCE * dt:
-        i = int(np.argmax(dev))
-        raise IdentificationError(
-            f"{src}: non-uniform sampling: the median sample period is {dt:.6g} s but row "
-            f"{i + 2} follows row {i + 1} after {steps[i]:.6g} s (periods range "
-            f"{steps.min():.6g} to {steps.max():.6g} s); the identification assumes a "
-            f"constant period with the power held over it: resample the log to a uniform grid")
-    if np.any(log.u < 0):
-        row = int(np.argmax(np.any(log.u < 0, axis=1)))
+    u = np.array(log.u, dtype=float)
+    if np.any(u < 0):
+        row = int(np.argmax(np.any(u < 0, axis=1)))
         raise IdentificationError(f"{src}: negative power at data row {row + 1}; a TCA can "
                                   "only be heated (P >= 0 W)")
+    if max_power_W is not None and np.any(u > 1.05 * max_power_W):
+        row = int(np.argmax(np.any(u > 1.05 * max_power_W, axis=1)))
+        ch = int(np.argmax(u[row]))
+        v = float(u[row, ch])
+        guess = ("a glitch in the log (a spike)" if np.mean(u > 1.05 * max_power_W) < 0.01
+                 else "powers in mW or duty in counts rather than W")
+        raise IdentificationError(
+            f"{src}: P{ch + 1}_W = {v:.4g} W at data row {row + 1} is above the "
+            f"{max_power_W:.3g} W a channel can deliver (V^2/R of the start parameters); "
+            f"looks like {guess}: fix or cut those rows")
+    tilt = tilt_of(log.theta, log.phi)
+    temps = np.array(log.temperatures, dtype=float)
+    steps = np.diff(t)
+    dt = _period(t)
+    notes: list[str] = []
+    resampled, missing = False, 0
+    if np.abs(steps - dt).max() > DT_TOLERANCE * dt:
+        t, tilt, temps, u, missing = resample_uniform(t, tilt, temps, u, dt, max_gap_periods,
+                                                      src)
+        resampled = True
+        notes.append(f"resampled to a uniform {dt:.4g} s grid: logged periods ranged "
+                     f"{steps.min():.4g} .. {steps.max():.4g} s, {missing} missing period(s) "
+                     f"filled (powers: time-weighted mean of the applied step function; pose: "
+                     f"linear interpolation)")
+    q = 1
+    if max_samples is not None and t.size > max_samples:
+        q = int(math.ceil((t.size - 1) / (max_samples - 1)))
+        t, tilt, temps, u = decimate(t, tilt, temps, u, q)
+        note = (f"decimated by {q} ({t.size} of {log.t.size} samples kept, period "
+                f"{q * dt:.4g} s) to bound memory: powers averaged over each {q} periods, pose "
+                f"sampled; the fit resolves only time scales well above {q * dt:.3g} s")
+        if time_constant_s is not None and q * dt > 0.1 * time_constant_s:
+            note += (f" — that is more than a tenth of the thermal time constant "
+                     f"({time_constant_s:.1f} s): raise --max-samples or cut the log")
+        notes.append(note)
+        dt = q * dt
     n_train = int(math.floor((1.0 - holdout) * t.size + 1e-9))
     if n_train < MIN_SAMPLES:
         raise IdentificationError(f"{src}: too short: only {n_train} samples remain to fit after "
                                   f"holding out {holdout:.0%}; need at least {MIN_SAMPLES}")
-    return IdentData(t=t - t[0], dt=dt, tilt=tilt_of(log.theta, log.phi),
-                     temps=np.array(log.temperatures, dtype=float), u=np.array(log.u, float),
-                     n_train=n_train, source=src)
+    data = IdentData(t=t - t[0], dt=dt, tilt=tilt, temps=temps, u=u, n_train=n_train,
+                     source=src)
+    pre = Preprocessing(rows=int(log.t.size), resampled=resampled,
+                        period_range_s=(float(steps.min()), float(steps.max())),
+                        missing_periods=int(missing), decimation=q, notes=tuple(notes))
+    return data, pre
 
 
 def check_excitation(data: IdentData, names: tuple[str, ...],
@@ -178,3 +337,35 @@ def check_excitation(data: IdentData, names: tuple[str, ...],
                 f"{MIN_THERMAL_CONSTANTS:g} thermal time constants ({MIN_THERMAL_CONSTANTS:g} x "
                 f"{thermal_time_constant_s:.1f} s = {need:.0f} s); record a longer log, or fix "
                 f"them with --fix C_th,lam")
+
+
+def check_pose_units(data: IdentData, predicted_tilt: np.ndarray) -> None:
+    """Refuse a log whose ``*_deg`` pose columns hold radians.
+
+    Compares the measured tilt with the start model's prediction under the logged powers:
+    a measured pose about 57.3 times smaller than predicted (radians read as degrees) is
+    an error that names the slip; a plain model error (a wrong start gain) is not.
+
+    Raises
+    ------
+    IdentificationError
+        The pose looks like radians.
+    """
+    k = data.n_train
+    meas = float(np.sqrt(np.mean(np.sum((data.tilt[:k] - data.tilt[0]) ** 2, axis=1))))
+    pred = float(np.sqrt(np.mean(np.sum((predicted_tilt[:k] - predicted_tilt[0]) ** 2,
+                                        axis=1))))
+    if pred <= 0 or meas <= 0:
+        return
+    ratio = pred / meas
+    dm = (data.tilt[:k] - data.tilt[0]).ravel()
+    dp = (predicted_tilt[:k] - predicted_tilt[0]).ravel()
+    follows = float(dm @ dp) / max(float(np.linalg.norm(dm) * np.linalg.norm(dp)), 1e-300)
+    # the measured motion has the predicted shape, only ~57 times smaller (an idle wrist,
+    # whose pose is noise, does not correlate with the prediction)
+    if 180 / math.pi / 3 < ratio < 180 / math.pi * 3 and follows > 0.5:
+        theta_max = math.degrees(2 * math.asin(min(1.0, float(np.max(np.hypot(*data.tilt.T))))))
+        raise IdentificationError(
+            f"{data.source}: the logged pose moves {ratio:.0f} times less than the start "
+            f"model predicts for these powers (theta reaches only {theta_max:.3g} 'degrees'): "
+            f"the *_deg columns look like radians (x 57.3); convert them to degrees")

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -32,9 +32,25 @@ from scipy import stats
 
 from tcawrist.ident import parameters as par
 from tcawrist.ident.collocation import OdeEvaluator, blocks
-from tcawrist.ident.data import IdentData, IdentificationError, check_excitation, prepare
+from tcawrist.ident.data import (
+    MIN_SAMPLES,
+    IdentData,
+    IdentificationError,
+    Preprocessing,
+    check_excitation,
+    check_pose_units,
+    prepare,
+)
 from tcawrist.ident.identifiability import Identifiability, analyse
 from tcawrist.ident.solver import Problem, Solution, sensitivities, solve
+from tcawrist.ident.uncertainty import (
+    CONSIDER,
+    BootstrapResult,
+    consider_columns,
+    consider_sensitivity,
+    segment_bootstrap,
+    segment_length,
+)
 from tcawrist.ident.validation import Validation, validate
 from tcawrist.model.wrist import WristModel
 from tcawrist.params import WristParams
@@ -70,6 +86,17 @@ class FitOptions:
         Gauss-Newton iteration limit and tolerance (see :func:`.solver.solve`).
     confidence
         Level of the confidence intervals.
+    bootstrap, bootstrap_seed, segment_s
+        Replicates, seed and segment length (s; default one thermal time constant) of the
+        segment bootstrap (:mod:`.uncertainty`); 0 replicates: none.
+    consider
+        Held structural constants and the range of their error for the model-error interval
+        (:data:`.uncertainty.CONSIDER`, the default); ``{}``: none.
+    max_samples
+        Memory bound: longer logs are decimated to this many samples (about 25 kB each
+        during the fit, so 20 000 samples stay below about 0.5 GB).
+    max_gap_periods
+        Longest gap in a log (sample periods) that resampling bridges.
     """
 
     holdout: float = 0.3
@@ -79,8 +106,20 @@ class FitOptions:
     max_iter: int = 50
     tol: float = 1e-9
     confidence: float = 0.95
+    bootstrap: int = 2000
+    bootstrap_seed: int = 0
+    segment_s: float | None = None
+    consider: Mapping[str, tuple[float, float]] | None = None
+    max_samples: int = 20_000
+    max_gap_periods: float = 4.0
 
     def __post_init__(self) -> None:
+        if self.max_samples < 2 * MIN_SAMPLES:
+            raise ValueError(f"max_samples must be >= {2 * MIN_SAMPLES}, got {self.max_samples}")
+        if not self.max_gap_periods >= 1:
+            raise ValueError(f"max_gap_periods must be >= 1, got {self.max_gap_periods}")
+        if self.bootstrap < 0:
+            raise ValueError(f"bootstrap must be >= 0 replicates, got {self.bootstrap}")
         if self.steps_per_sample < 1:
             raise ValueError(f"steps_per_sample must be >= 1, got {self.steps_per_sample}")
         if not (self.pose_noise_deg > 0 and self.temp_noise_C > 0):
@@ -98,9 +137,17 @@ class Estimate:
     name, unit, description
         See :data:`tcawrist.ident.parameters.PARAMETERS`.
     start, value, std, ci_low, ci_high : tuple of float
-        SI values of the constants the parameter sets (1 or 3 entries).
+        SI values of the constants the parameter sets (1 or 3 entries); the CI is the
+        Gauss-Newton one (white-noise residuals, the model's structure taken as right).
     theta, theta_std : float
         The decision variable (log factor on the start value, or linear) and its std.
+    me_low, me_high : tuple of float
+        The model-error interval (:mod:`.uncertainty`): segment bootstrap plus the shifts
+        the held structural constants could cause.
+    boot_std : float
+        Segment-bootstrap std of ``theta``.
+    consider : dict
+        Per held constant, the range of the shift of ``theta`` its error range could cause.
     """
 
     name: str
@@ -113,6 +160,10 @@ class Estimate:
     ci_high: tuple[float, ...]
     theta: float
     theta_std: float
+    me_low: tuple[float, ...] = ()
+    me_high: tuple[float, ...] = ()
+    boot_std: float = math.nan
+    consider: Mapping[str, tuple[float, float]] = field(default_factory=dict)
 
     @property
     def relative_std(self) -> float:
@@ -127,7 +178,10 @@ class Estimate:
         return {"name": self.name, "unit": self.unit, "description": self.description,
                 "start": list(self.start), "value": list(self.value), "std": list(self.std),
                 "ci_low": list(self.ci_low), "ci_high": list(self.ci_high),
-                "theta": self.theta, "theta_std": self.theta_std}
+                "theta": self.theta, "theta_std": self.theta_std,
+                "model_error_low": list(self.me_low), "model_error_high": list(self.me_high),
+                "bootstrap_theta_std": self.boot_std,
+                "consider_theta_shift": {k: list(v) for k, v in self.consider.items()}}
 
 
 @dataclass
@@ -161,6 +215,14 @@ class IdentResult:
         Raw solver output.
     runtime_s
         Wall time of the identification.
+    bootstrap
+        Segment bootstrap (:mod:`.uncertainty`), None when the log is too short for it.
+    preprocessing
+        Resampling and decimation done before the fit.
+    pose_source
+        ``"measured"`` or ``"true"``: which pose columns were fitted.
+    temperatures, temperatures_note
+        ``"measured"`` (fitted) or ``"unmeasured"`` (pose-only fit) and why.
     warnings
         Problems found (poorly identified parameters, no convergence).
     """
@@ -179,6 +241,11 @@ class IdentResult:
     solution: Solution
     runtime_s: float
     data: IdentData
+    bootstrap: BootstrapResult | None = None
+    preprocessing: Preprocessing | None = None
+    pose_source: str = "true"
+    temperatures: str = "measured"
+    temperatures_note: str = ""
     warnings: list[str] = field(default_factory=list)
 
     def estimate(self, name: str) -> Estimate:
@@ -202,6 +269,12 @@ class IdentResult:
             "correlation": self.correlation.tolist(),
             "noise": self.noise,
             "temperatures_used": list(self.temperatures_used),
+            "pose_source": self.pose_source,
+            "temperatures": self.temperatures,
+            "temperatures_note": self.temperatures_note,
+            "preprocessing": None if self.preprocessing is None else
+            self.preprocessing.to_dict(),
+            "bootstrap": None if self.bootstrap is None else self.bootstrap.to_dict(),
             "samples": {"total": self.data.n, "fitted": self.data.n_train,
                         "dt_s": self.data.dt},
             "dof": self.dof,
@@ -292,14 +365,42 @@ def _noise(prob: Problem, nodes: np.ndarray, nz: int) -> np.ndarray:
     return sig
 
 
+#: Pairs of parameters that the pose (and temperatures) determine only in combination.
+STRUCTURAL_PAIRS: dict[frozenset[str], str] = {
+    frozenset({"k", "c"}): "c and k enter only as c/k (the static bend is c dT/k); only "
+                           "gravity separates them, weakly",
+    frozenset({"c", "lam"}): "from the pose alone c and lambda enter as c/lambda (the "
+                             "temperature rise is P/lambda and is not measured)",
+    frozenset({"C_th", "lam"}): "from the pose alone C_th and lambda enter as C_th/lambda "
+                                "(the thermal time constant)",
+}
+
+
+def structural_warnings(names: Sequence[str], temperatures: bool) -> list[str]:
+    """Warnings, before any fit, for fitted pairs the theory says are not separable."""
+    out = []
+    groups = [_group(n) for n in names]
+    for pair, why in STRUCTURAL_PAIRS.items():
+        if temperatures and "lam" in pair:
+            continue
+        if pair <= set(groups):
+            a, b = sorted(pair)
+            out.append(f"'{a}' and '{b}' are fitted together but {why}: expect a correlation "
+                       f"near ±1 and wide intervals; fix one (e.g. --fix {a})")
+    return out
+
+
 def identify(log: SimResult, start: WristParams, fit: Sequence[str] | str | None = None,
-             fix: Sequence[str] | str = (), options: FitOptions | None = None) -> IdentResult:
+             fix: Sequence[str] | str = (), options: FitOptions | None = None,
+             on_progress: Callable[[float, float], None] | None = None) -> IdentResult:
     """Fit wrist parameters to an open-loop log by simulation-error minimisation.
 
     Parameters
     ----------
     log
-        The log (:func:`tcawrist.sim.read_log`); temperatures may be NaN (not measured).
+        The log (:func:`tcawrist.ident.logs.read_ident_log` or
+        :func:`tcawrist.sim.read_log`); temperatures may be NaN (not measured). Its
+        ``meta["pose_source"]`` and ``meta["temperatures"]`` are reported.
     start
         Start parameters; everything not fitted is held at these values.
     fit
@@ -309,6 +410,9 @@ def identify(log: SimResult, start: WristParams, fit: Sequence[str] | str | None
         Parameters removed from the fitted set.
     options
         :class:`FitOptions`.
+    on_progress
+        Called with ``(Gauss-Newton iterations done, iteration limit)`` after each
+        iteration and once at the end with ``(limit, limit)``.
 
     Returns
     -------
@@ -317,27 +421,43 @@ def identify(log: SimResult, start: WristParams, fit: Sequence[str] | str | None
     Raises
     ------
     IdentificationError
-        A log that cannot identify the chosen parameters (non-uniform sampling, too short,
-        a fitted TCA never excited), with the problem named.
+        A log that cannot identify the chosen parameters (too short, a gap too long to
+        resample, an impossible power, radians in the pose columns, a fitted TCA never
+        excited), with the problem named.
     """
     t_start = time.perf_counter()
     opts = options or FitOptions()
-    data = prepare(log, opts.holdout)
+    tau = start.thermal_time_constant_s
+    data, pre = prepare(log, opts.holdout, max_power_W=start.max_power_W,
+                        max_samples=opts.max_samples, max_gap_periods=opts.max_gap_periods,
+                        time_constant_s=tau)
+    meta_T = str(log.meta.get("temperatures", "")) or (
+        "measured" if data.temps_measured.any() else "unmeasured")
     try:
         names = select(data, fit, fix)
     except ValueError as exc:
         if isinstance(exc, IdentificationError):
             raise
         raise IdentificationError(str(exc)) from None
-    check_excitation(data, names, start.thermal_time_constant_s)
+    check_excitation(data, names, tau)
+    warnings = list(pre.notes and [n for n in pre.notes if n.startswith("decimated")])
+    warnings += structural_warnings(names, bool(data.temps_measured.all()))
     model = WristModel(start)
     p0 = model.p.copy()
     sig_tilt = 0.5 * math.radians(opts.pose_noise_deg)
     sigma = np.array([sig_tilt, sig_tilt] + [opts.temp_noise_C] * 3)
     prob, x0 = _problem(data, model, p0, names, opts, sigma)
     nodes0, stages0 = _initial_trajectory(model, prob, x0, opts.steps_per_sample)
+    check_pose_units(data, nodes0[prob.meas_nodes, :2])
     theta0 = np.zeros(len(names))
-    sol = solve(prob, theta0, nodes0, stages0, max_iter=opts.max_iter, tol=opts.tol)
+    total_iter = float(opts.max_iter)
+
+    def progress(it: int) -> None:
+        if on_progress is not None:
+            on_progress(float(min(it, opts.max_iter)), total_iter)
+
+    sol = solve(prob, theta0, nodes0, stages0, max_iter=opts.max_iter, tol=opts.tol,
+                on_iteration=progress)
     nz = len(names) + int(prob.x0_free.sum())
     new_sigma = _noise(prob, sol.nodes, nz)
     if data.temps_measured.any() and not np.allclose(new_sigma / sigma, new_sigma[0] / sigma[0],
@@ -353,40 +473,64 @@ def identify(log: SimResult, start: WristParams, fit: Sequence[str] | str | None
     p_hat = prob.p_of_theta(sol.theta)
     b = blocks(prob.ode, sol.nodes, sol.stages, prob.U, p_hat, prob.h)
     D = prob.dp_dtheta(sol.theta)
-    _, S_n, _, _ = sensitivities(b, D, prob.x0_free, with_affine=False)
+    consider = dict(CONSIDER if opts.consider is None else opts.consider)
+    cons_names, D_cons, ranges = consider_columns(p_hat, names, consider, start)
+    nth = len(names)
+    _, S_n, _, _ = sensitivities(b, np.hstack([D, D_cons]), prob.x0_free, with_affine=False)
     w = (1.0 / prob.sigma)[None, :, None]
-    J = (S_n[prob.meas_nodes][:, prob.channels, :] * w)[prob.mask()]
+    J_all = (S_n[prob.meas_nodes][:, prob.channels, :] * w)[prob.mask()]
+    nc = len(cons_names)
+    J = np.hstack([J_all[:, :nth], J_all[:, nth + nc:]])
+    J_cons = J_all[:, nth:nth + nc]
     n_res = J.shape[0]
     dof = max(1, n_res - J.shape[1])
     cov = np.linalg.pinv(J.T @ J)
+    r_hat = prob.residuals(sol.nodes)
+    row_sample = np.nonzero(prob.mask())[0]
     nth = len(names)
     cov_th = cov[:nth, :nth]
     sd = np.sqrt(np.maximum(np.diag(cov_th), 0.0))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov_th / np.outer(sd, sd)
     quant = float(stats.t.ppf(0.5 + opts.confidence / 2, dof))
+    boot = None
+    if opts.bootstrap > 0:
+        seg = segment_length(data.n_train, data.dt, tau if opts.segment_s is None
+                             else opts.segment_s)
+        boot = segment_bootstrap(J, r_hat, row_sample, sol.theta, seg, data.dt,
+                                 n_boot=opts.bootstrap, seed=opts.bootstrap_seed,
+                                 confidence=opts.confidence)
+    shift = consider_sensitivity(J, J_cons, nth)  # (nth, nc): d theta_hat / d consider
     estimates = []
     for j, name in enumerate(names):
         s = par.spec(name)
         th, st = float(sol.theta[j]), float(sd[j])
         idx = list(s.indices)
         val = p_hat[idx]
+        st_b = float(boot.std[j]) if boot is not None else st
+        shifts = {c: tuple(sorted((float(shift[j, i] * lo), float(shift[j, i] * hi))))
+                  for i, (c, (lo, hi)) in enumerate(zip(cons_names, ranges, strict=True))}
+        half = quant * max(st, st_b)
+        lo_th = th - half + sum(v[0] for v in shifts.values())
+        hi_th = th + half + sum(v[1] for v in shifts.values())
         if s.transform is par.Transform.LOG:
             std = val * st
             lo, hi = val * math.exp(-quant * st), val * math.exp(quant * st)
+            me_lo, me_hi = val * math.exp(lo_th - th), val * math.exp(hi_th - th)
         else:
             std = np.full(val.shape, s.scale * st)
             lo, hi = val - quant * std, val + quant * std
+            me_lo, me_hi = val + s.scale * (lo_th - th), val + s.scale * (hi_th - th)
         estimates.append(Estimate(name, s.unit, s.description, tuple(p0[idx].tolist()),
                                   tuple(val.tolist()), tuple(np.asarray(std).tolist()),
                                   tuple(np.asarray(lo).tolist()), tuple(np.asarray(hi).tolist()),
-                                  th, st))
+                                  th, st, tuple(np.asarray(me_lo).tolist()),
+                                  tuple(np.asarray(me_hi).tolist()), st_b, shifts))
 
     # ---------------------------------------------------------------- analysis, validation
     ident = analyse(prob, sol, p_hat, CANDIDATES)
     fitted = par.apply(start, names, sol.theta)
     valid = validate(data, start, fitted, x0, sol.nodes[0], opts.steps_per_sample)
-    warnings = []
     if not sol.converged:
         warnings.append(f"Gauss-Newton did not converge in {sol.iterations} iterations "
                         f"(largest defect {sol.max_defect:.2e}); the estimates are the last "
@@ -404,10 +548,23 @@ def identify(log: SimResult, start: WristParams, fit: Sequence[str] | str | None
     sig_out = {"pose_deg": math.degrees(2 * float(prob.sigma[0]))}
     if data.temps_measured.any():
         sig_out["temperature_C"] = float(prob.sigma[2])
+    if boot is not None:
+        worst = max(float(boot.std[j] / sd[j]) if sd[j] > 0 else 0.0 for j in range(nth))
+        if worst > 3:
+            warnings.append(f"the segment bootstrap is {worst:.0f}x wider than the "
+                            "Gauss-Newton interval: the residuals are not white, so the "
+                            "model's structure misses part of the plant; trust the "
+                            "model-error interval, not the 95 % CI")
     held = tuple(c for c in CANDIDATES if c not in names
                  and not any(_group(n) == c for n in names))
+    note = str(log.meta.get("temperatures_note", ""))
+    if not data.temps_measured.any() and not note:
+        note = "unmeasured: the log has no finite temperatures"
     return IdentResult(
         names=names, held=held, estimates=estimates, correlation=corr, params=fitted,
         start=start, identifiability=ident, validation=valid, noise=sig_out,
         temperatures_used=tuple(bool(v) for v in data.temps_measured), dof=dof, solution=sol,
-        runtime_s=time.perf_counter() - t_start, data=data, warnings=warnings)
+        runtime_s=time.perf_counter() - t_start, data=data, bootstrap=boot,
+        preprocessing=pre, pose_source=str(log.meta.get("pose_source", "true")),
+        temperatures="measured" if data.temps_measured.any() else "unmeasured",
+        temperatures_note=note if meta_T else note, warnings=warnings)

@@ -190,7 +190,8 @@ def _project(prob: Problem, nodes: np.ndarray, stages: np.ndarray, theta: np.nda
 
 def solve(prob: Problem, theta0: np.ndarray, nodes0: np.ndarray, stages0: np.ndarray,
           max_iter: int = 50, tol: float = 1e-9, mu: float = 1e-10,
-          max_log_step: float = 0.7) -> Solution:
+          max_log_step: float = 0.7,
+          on_iteration: Callable[[int], None] | None = None) -> Solution:
     """Solve the lifted simulation-error problem by constrained Gauss-Newton.
 
     Parameters
@@ -210,6 +211,9 @@ def solve(prob: Problem, theta0: np.ndarray, nodes0: np.ndarray, stages0: np.nda
         ``J^T J``.
     max_log_step
         Largest change of a decision variable per iteration (a trust region; 0.7 = x2).
+    on_iteration
+        Called with the iteration count after every iteration, and with ``max_iter`` at
+        the end.
     """
     theta = np.array(theta0, dtype=float)
     nth = theta.size
@@ -263,9 +267,13 @@ def solve(prob: Problem, theta0: np.ndarray, nodes0: np.ndarray, stages0: np.nda
         rel = (obj - obj_new) / max(obj_new, 1e-300)
         obj = obj_new
         history.append(obj)
+        if on_iteration is not None:
+            on_iteration(it)
         if step < 100 * tol or rel < 1e-3 * tol:
             converged = True
             break
+    if on_iteration is not None:
+        on_iteration(max_iter)
     return Solution(theta=theta, nodes=nodes, stages=stages, iterations=it,
                     converged=converged, objective=obj,
                     max_defect=float(np.max(np.abs(b.G))), history=history)
