@@ -70,7 +70,8 @@ def test_closed_loop_bandwidth_never_beats_physics() -> None:
                                            math.radians(2.0))
     assert f_phys > 0
     assert f_cl <= f_phys
-    assert any(ok for _, _, ok in trials) == (f_cl > 0)
+    assert any(ok for _, _, ok, *_ in trials) == (f_cl > 0)
+    assert all(fb == 0 for _, _, _, fb, _ in trials)  # the PID never falls back
 
 
 def test_tracking_case_respects_bounds(calibrated: params.WristParams) -> None:
@@ -83,10 +84,30 @@ def test_tracking_case_respects_bounds(calibrated: params.WristParams) -> None:
 
 
 def test_reproduction_tasks_are_deterministic() -> None:
-    from tcawrist.experiments.reproduce import Task, run_task
+    from tcawrist.experiments.scenario import ControllerKind
+    from tcawrist.experiments.tasks import TrackKey, TrackTask
 
-    task = Task("track", "nmpc-square-0g-still", {"preset": "calibrated",
-                                                   "case": Case("nmpc", "square"),
-                                                   "cycles": 0.25, "family": "calibrated"})
-    a, b = run_task(task), run_task(task)
-    assert a["metrics"] == b["metrics"] and a["theta"] == b["theta"]
+    task = TrackTask(TrackKey("calibrated", ControllerKind.NMPC_PAPER, "square"), cycles=0.25)
+    a, b = task.run(), task.run()
+    assert a.key == b.key == task.key
+    assert a.data.metrics == b.data.metrics
+    assert np.array_equal(a.data.theta, b.data.theta)
+    assert a.data.fallbacks == 0 and a.data.guard_clips >= 0
+
+
+def test_validation_percent_is_the_papers_definition(calibrated: params.WristParams) -> None:
+    """Each error over the largest value of its quantity in one period, averaged over all
+    four experiments; EXP#4's phi amplitude is the full circle, EXP#3's is TCA 2's 210°."""
+    from tcawrist.experiments.common import fitted_sine_peak
+    from tcawrist.experiments.validation import percent_row
+
+    rows, _ = run_validation(calibrated, quick=True, sine_peak_W=fitted_sine_peak())
+    by = {r.name: r for r in rows}
+    assert 340.0 < by["EXP#4"].phi_amplitude <= 360.0
+    assert 180.0 < by["EXP#3"].phi_amplitude <= 215.0
+    assert 60.0 < by["EXP#1"].phi_amplitude <= 95.0  # one TCA at 90°
+    pct = percent_row(rows)
+    assert pct.phi_mae == pytest.approx(np.mean([100 * r.phi_mae / r.phi_amplitude
+                                                 for r in rows]))
+    assert pct.theta_rmse == pytest.approx(np.mean([100 * r.theta_rmse
+                                                    / r.theta_amplitude_period for r in rows]))

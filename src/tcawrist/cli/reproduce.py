@@ -1,13 +1,88 @@
-"""`tcawrist reproduce`: regenerate the paper's tables and figures on the digital twin."""
+"""`tcawrist reproduce`: regenerate the paper's tables and figures on the digital twin.
+
+The tasks of :func:`tcawrist.experiments.reproduce.plan` run through the sweep executor
+(:class:`tcawrist.sweep.execute.LocalPool` with ``--jobs`` workers, driven by
+:func:`tcawrist.sweep.execute.run_study`), one task per batch, so that the progress count
+is the number of finished tasks.
+"""
 
 from __future__ import annotations
 
+import os
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
-__all__ = ["register"]
+__all__ = ["register", "executor_runner"]
+
+
+class _Collected:
+    """An in-memory result store for :func:`~tcawrist.sweep.execute.run_study`: keeps the
+    typed result of each finished task and reports it."""
+
+    path = Path("<memory>")
+
+    def __init__(self, on_row: Any = None) -> None:
+        self.rows: dict[str, Mapping[str, Any]] = {}
+        self._on_row = on_row
+
+    def status(self) -> dict[str, str | None]:
+        """Ids already held (none: a reproduction always runs every task)."""
+        return {}
+
+    def add(self, rows: Sequence[Mapping[str, Any]]) -> None:
+        """Keep the rows of a finished batch."""
+        for row in rows:
+            self.rows[row["case_id"]] = row
+            if self._on_row is not None:
+                self._on_row(row)
+
+    def flush(self) -> None:
+        """Nothing to write."""
+
+
+def executor_runner(jobs: int) -> Any:
+    """A task runner for :func:`tcawrist.experiments.reproduce.reproduce` on a local pool
+    of ``jobs`` workers (the sweep executor).
+
+    Raises
+    ------
+    RuntimeError
+        If a task failed (its error text is in the message).
+    """
+
+    def run(tasks: Sequence[Any], out: Path | None, on_done: Any) -> list[Any]:
+        from tcawrist.experiments.reproduce import task_runner
+        from tcawrist.model import WristModel
+        from tcawrist.params import load
+        from tcawrist.sweep.cases import Case
+        from tcawrist.sweep.execute import LocalPool, run_study
+
+        # warm the compiled-model cache once, so that workers do not all compile at start
+        WristModel(load("paper"))
+        by_id = {f"{i:03d}-{t.name}": t for i, t in enumerate(tasks)}
+        cases = [Case(cid, i, {"task": t.name}, (t, None if out is None else str(out)))
+                 for i, (cid, t) in enumerate(by_id.items())]
+        finished = 0
+
+        def on_row(row: Mapping[str, Any]) -> None:
+            nonlocal finished
+            finished += 1
+            if on_done is not None and row.get("error") is None:
+                on_done(by_id[row["case_id"]], row["result"], finished, len(cases))
+
+        store = _Collected(on_row)
+        with LocalPool(jobs) as pool:
+            run_study(cases, store, pool, task_runner, batch_target_s=0.0)
+        failed = [f"{cid}: {r['error']}" for cid, r in store.rows.items() if r.get("error")]
+        missing = [cid for cid in by_id if cid not in store.rows]
+        if failed or missing:
+            raise RuntimeError("reproduce: tasks failed: " + "; ".join(failed + missing))
+        return [store.rows[cid]["result"] for cid in by_id]
+
+    return run
 
 
 def register(app: typer.Typer) -> None:
@@ -24,10 +99,9 @@ def register(app: typer.Typer) -> None:
         """Regenerate the paper's tables and figures on the digital twin.
 
         Runs every experiment (model validation, workspace, bandwidth, tracking matrix, mini
-        wrist, audit) and writes report.md, report.html, results.json, figures/ and logs/
-        into --out, with the paper's numbers beside ours.
+        wrist, audit, plausibility) and writes report.md, report.html, results.json,
+        figures/ and logs/ into --out, with the paper's numbers beside ours.
         """
-        import os
         import time
 
         from tcawrist.cli.progress import make_progress
@@ -38,17 +112,19 @@ def register(app: typer.Typer) -> None:
         if jobs < 0:
             typer.secho("error: --jobs must be >= 0", fg="red", err=True)
             raise typer.Exit(2)
-        n = jobs or (os.cpu_count() or 1)
+        n = jobs or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+                     else (os.cpu_count() or 1))
         t0 = time.perf_counter()
         total = len(plan(quick))
         with make_progress(unit="tasks") as pb:
-            task = pb.add_task("experiments", total=total)
+            bar = pb.add_task("experiments", total=total)
 
-            def done(t, data) -> None:  # noqa: ANN001
-                pb.update(task, advance=1, description=f"{t.key} ({data['wall_s']:.1f} s)")
+            def done(task: Any, result: Any, finished: int, of: int) -> None:
+                pb.update(bar, completed=finished,
+                          description=f"{task.name} ({result.wall_s:.1f} s)")
 
-            res = run(out, quick=quick, jobs=n, on_done=done)
+            res = run(out, quick=quick, jobs=n, run_tasks=executor_runner(n), on_done=done)
+        path = write_report(res, out)
         wall = time.perf_counter() - t0
-        path = write_report(res, out, wall, quick, n)
         typer.echo(f"wrote {path}, {out / 'report.html'}, {out / 'results.json'} "
                    f"({wall:.0f} s, {n} jobs)")

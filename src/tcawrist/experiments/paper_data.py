@@ -38,3 +38,17 @@ MINI = {"motion_range_deg": 40.0, "bandwidth_Hz": 0.03, "dimensions_mm": (70.0, 
 #: Workspace and bandwidth claims
 WORKSPACE_THETA_MAX_DEG = 50.0
 BANDWIDTH_HZ = 0.04
+
+# ----------------------------------------------------------------------- the paper's text
+#: Section V-B's text: the "% Error" it states for theta RMSE / MAE and phi RMSE / MAE,
+#: against its own table (MODEL_VALIDATION_PCT)
+MODEL_VALIDATION_TEXT_PCT = {"theta_rmse": 7.39, "theta_mae": 6.07, "phi_rmse": 4.31,
+                             "phi_mae": 2.91}
+#: Section V-B's text: phi MAE (deg) of EXP#3 and EXP#4, and the % of the maximum amplitude
+#: it gives for each (the table's phi MAEs are in MODEL_VALIDATION)
+EXP_PHI_MAE_TEXT = {"EXP#3": (6.4, 3.2), "EXP#4": (11.6, 3.2)}
+#: Section III's text: "maximum diameter of 90 mm" (Table "para": plate radius r = 50 mm)
+MAX_DIAMETER_TEXT_MM = 90.0
+PLATE_RADIUS_TABLE_MM = 50.0
+#: Table "robot_compar1": the full wrist's overall length x width (mm), from "17*9" cm
+FULL_DIMENSIONS_MM = (170.0, 90.0)

@@ -66,6 +66,11 @@ SETTINGS: tuple[str, ...] = (
     "audit_*/params", "audit_*/max_power_W", "audit_*/max_temperature_C",
     "audit_*/max_rise_K", "audit_*/circle_theta_deg", "audit_*/circle_tolerance_deg",
     "*/n_samples", "*/n_phi_samples", "validation/rows/*/name", "tracking/*/u_max",
+    # the layout, inputs and the loop's counters (run facts, not results)
+    "format", "presets/*", "provenance", "provenance/*", "tracking/*/key/*",
+    "bandwidth_runs/*", "validation/sine_peak_W", "plausibility/*/params",
+    "plausibility/*/range_rad", "plausibility/*/plate_radius_m", "*/fallbacks",
+    "*/guard_clips", "*/events", "*/not_ok_steps",
 )
 
 #: provenance of each reproduced quantity (fnmatch patterns over results.json paths and
@@ -97,6 +102,8 @@ QUANTITIES: tuple[tuple[str, Tag], ...] = (
                                              "50° was not a target")),
     ("audit_plausible/*", Tag(F, "follows from plausible's fitted C_th and set c")),
     # ---------------------------------------------------------------- model validation
+    ("validation/rows/*/theta_amplitude_period",
+     Tag(F, "largest theta of one period; the EXP#1-#4 amplitudes are fit targets")),
     ("validation/rows/*/theta_amplitude",
      Tag(F, "EXP#1-#4 amplitudes are fit targets (sine peak A and C_th)")),
     ("validation/rows/*/phi_amplitude",
@@ -105,9 +112,13 @@ QUANTITIES: tuple[tuple[str, Tag], ...] = (
                                          "theta errors are of the paper's size")),
     ("validation/rows/*/phi_*", Tag(T, "a by-product of the twin effects tuned on theta (the "
                                        "phi errors were not a target)")),
-    ("validation/pct/theta_*", Tag(T, "matched by tuning the twin's effects (4.84 vs 4.95 %)")),
+    ("validation/pct/theta_*", Tag(T, "matched by tuning the twin's effects")),
     ("validation/pct/phi_*", Tag(T, "a by-product of the twin effects tuned on theta")),
     # ---------------------------------------------------------------- workspace
+    ("workspace/stop/reach_*", Tag(F, "LP reach of calibrated (or its twin), whose c/k "
+                                      "is fitted")),
+    ("workspace/stop/static_*", Tag(F, "the twin's static pose at the run's temperatures; "
+                                       "calibrated's c/k is fitted")),
     ("workspace/*", Tag(P, "closed-loop errors; their size follows from 50° being 96 % of "
                            "calibrated's fitted reach in the weakest direction")),
     ("report/workspace_feasibility", Tag(F, "50° is inside the fitted 52° reach by "
@@ -146,6 +157,7 @@ QUANTITIES: tuple[tuple[str, Tag], ...] = (
                                    "scalings")),
     ("plausibility/plausible/reach_*", Tag(P, "follows from the stroke cap and the printed "
                                               "geometry")),
+    ("plausibility/plausible/circle*", Tag(F, "follows from plausible's fitted C_th")),
     ("plausibility/plausible/*", Tag(T, "c set so that the free stroke is the literature's "
                                         "largest (48 %)")),
 )

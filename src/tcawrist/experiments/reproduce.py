@@ -1,162 +1,293 @@
-"""`tcawrist reproduce`: every experiment of the paper on the digital twin, in parallel.
+"""`tcawrist reproduce`: every experiment of the paper on the digital twin.
 
-Tasks are small picklable descriptions run in a process pool; each returns plain data
-(numbers and arrays) that :mod:`tcawrist.experiments.report` turns into tables and figures.
-Results are deterministic: every plant is seeded and the integrators are fixed-step.
+:func:`plan` lists the tasks (:mod:`tcawrist.experiments.tasks`, one frozen class per
+experiment); a task runner runs them and :class:`ReproductionResults` collects the typed
+results, from which :mod:`tcawrist.experiments.report` formats the tables and
+:meth:`ReproductionResults.to_json` the contents of ``results.json``. Results are
+deterministic: every plant is seeded, the integrators are fixed-step and the NMPC's time
+budget in simulation is its iteration cap, not the wall clock.
+
+The default runner, :func:`run_serial`, runs the tasks one after the other in this
+process. The command line runs them through the sweep executor
+(:class:`tcawrist.sweep.execute.LocalPool`, ``--jobs`` workers), with
+:func:`task_runner` as the worker's entry point; the executor sits a layer above this
+package, so it is handed in rather than imported here.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+from tcawrist.experiments.scenario import ControllerKind
+from tcawrist.experiments.tasks import (
+    AuditResult,
+    AuditTask,
+    BandwidthKey,
+    BandwidthResult,
+    BandwidthTask,
+    ImpliesResult,
+    ImpliesTask,
+    Task,
+    TaskResult,
+    TrackKey,
+    TrackResult,
+    TrackTask,
+    ValidationResult,
+    ValidationTask,
+    WorkspaceResult,
+    WorkspaceTask,
+)
+from tcawrist.experiments.tracking import SizeFamily
 
-from tcawrist import params as tp
-
-__all__ = ["Task", "plan", "run_task", "reproduce"]
+__all__ = ["MAIN_PRESET", "MINI_PRESET", "AUDIT_PRESETS", "TRAJECTORIES", "MINI_PERIODS_S",
+           "plan", "run_task", "task_runner", "run_serial", "RunInfo", "ReproductionResults",
+           "reproduce", "TaskRunner", "OnDone", "RESULTS_FORMAT"]
 
 #: preset used where the paper's behaviour is the point (the printed one cannot, see audit)
 MAIN_PRESET = "calibrated"
+#: the mini wrist's preset (scaled from MAIN_PRESET)
+MINI_PRESET = "mini"
+#: presets whose audit and plausibility the report shows, in column order
+AUDIT_PRESETS = ("paper", MAIN_PRESET, "plausible", MINI_PRESET)
+#: the paper's row order of the tracking tables
+TRAJECTORIES = ("circle", "star", "square")
+#: the mini wrist's periods (s): the star is slower than the full wrist's 90 s
+MINI_PERIODS_S = {"circle": 60.0, "square": 60.0, "star": 120.0}
+#: version of the layout of results.json (docs/reproduction.md, "results.json")
+RESULTS_FORMAT = 2
+
+NMPC, PID, NMPC_EKF = (ControllerKind.NMPC_PAPER, ControllerKind.PID_PAPER,
+                       ControllerKind.NMPC_EKF)
+
+#: ``on_done(task, result, done, total)``: called once per finished task
+OnDone = Callable[[Task, TaskResult, int, int], None]
+#: ``runner(tasks, out, on_done) -> results`` in the order of ``tasks``
+TaskRunner = Callable[[Sequence[Task], Path | None, OnDone | None], list[TaskResult]]
 
 
-@dataclass(frozen=True)
-class Task:
-    """One unit of work."""
+def plan(quick: bool = False) -> tuple[Task, ...]:
+    """All tasks of a reproduction run, longest first (so that workers finish together).
 
-    kind: str
-    key: str
-    args: dict[str, Any] = field(default_factory=dict)
+    ``quick``: the 50 g load left out, half a cycle per tracking run, one EXP period and a
+    coarser bandwidth bracket (25 % instead of 5 %); every table is still filled.
+    """
+    from tcawrist.experiments.common import fitted_sine_peak
 
-
-def plan(quick: bool = False) -> list[Task]:
-    """All tasks of a reproduction run."""
-    from tcawrist.experiments.tracking import Case, matrix_cases
-
-    tasks = [Task("audit", f"audit-{p}", {"preset": p}) for p in ("paper", MAIN_PRESET, "mini")]
-    tasks.append(Task("validation", "validation", {"preset": MAIN_PRESET, "quick": quick,
-                                                   "fit_record": "calibrated_fit.json"}))
-    tasks.append(Task("workspace", "workspace", {"preset": MAIN_PRESET}))
-    for ctrl in ("nmpc", "pid"):
-        tasks.append(Task("bandwidth", f"bandwidth-{ctrl}",
-                          {"preset": MAIN_PRESET, "controller": ctrl, "quick": quick}))
     loads = (0.0, 150.0) if quick else (0.0, 50.0, 150.0)
     cycles = 0.5 if quick else 1.0
-    for case in matrix_cases(loads_g=loads):
-        tasks.append(Task("track", case.key, {"preset": MAIN_PRESET, "case": case,
-                                              "cycles": cycles, "family": "calibrated"}))
-    # beyond the paper: the NMPC with the EKF temperature estimate, in airflow
-    for case in matrix_cases(controllers=("nmpc-ekf",), loads_g=loads):
-        if case.airflow:
-            tasks.append(Task("track", case.key, {"preset": MAIN_PRESET, "case": case,
-                                                  "cycles": cycles, "family": "calibrated"}))
-    for ctrl in ("nmpc", "pid"):
-        for traj, period in (("circle", 60.0), ("square", 60.0), ("star", 120.0)):
-            tasks.append(Task("track", f"mini-{ctrl}-{traj}",
-                              {"preset": "mini", "case": Case(ctrl, traj, period_s=period),
-                               "cycles": cycles, "family": "calibrated"}))
-        tasks.append(Task("bandwidth", f"mini-bandwidth-{ctrl}",
-                          {"preset": "mini", "controller": ctrl, "quick": True}))
-    return tasks
+    tasks: list[Task] = []
+    # the mini's search always uses the coarse bracket (the paper prints one digit)
+    for preset, rel in ((MAIN_PRESET, 0.25 if quick else 0.05), (MINI_PRESET, 0.25)):
+        for ctrl in (NMPC, PID):
+            tasks.append(BandwidthTask(BandwidthKey(preset, ctrl), rel_tol=rel))
+    tasks += [AuditTask(p) for p in AUDIT_PRESETS]
+    tasks.append(WorkspaceTask(MAIN_PRESET))
+    tasks.append(ValidationTask(MAIN_PRESET, fitted_sine_peak("calibrated_fit.json"), quick))
+    tasks += [ImpliesTask(p) for p in AUDIT_PRESETS]
+    for air in (False, True):
+        for load in loads:
+            for traj in ("circle", "square", "star"):
+                for ctrl in (NMPC, PID):
+                    tasks.append(TrackTask(TrackKey(MAIN_PRESET, ctrl, traj, load, air),
+                                           SizeFamily.CALIBRATED, cycles=cycles))
+                if air:  # beyond the paper: the NMPC with the EKF temperature estimate
+                    tasks.append(TrackTask(TrackKey(MAIN_PRESET, NMPC_EKF, traj, load, air),
+                                           SizeFamily.CALIBRATED, cycles=cycles))
+    for ctrl in (NMPC, PID):
+        for traj, period in MINI_PERIODS_S.items():
+            tasks.append(TrackTask(TrackKey(MINI_PRESET, ctrl, traj), SizeFamily.CALIBRATED,
+                                   period_s=period, cycles=cycles))
+    return tuple(tasks)
 
 
-def _decimate(a: np.ndarray, n: int = 1200) -> list:
-    step = max(1, len(a) // n)
-    return np.asarray(a)[::step].tolist()
+def run_task(task: Task, out: Path | None = None) -> TaskResult:
+    """Run one task (its logs go under ``out/logs``)."""
+    return task.run(out)
 
 
-def _closed_loop_data(res: Any) -> dict[str, Any]:
-    t0 = res.meta.get("metrics_from_s", 0.0)
-    k = res.t >= t0 - 1e-9  # the trajectory itself, after the lead-in
-    pose, ref = res.pose[k], res.reference[k]
-    return {"t": _decimate(res.t[k] - t0), "theta": _decimate(pose[:, 0]),
-            "phi": _decimate(pose[:, 1]),
-            "ref_theta": _decimate(ref[:, 0]), "ref_phi": _decimate(ref[:, 1]),
-            "T_max": float(np.max(res.x[:, 4:7])), "u_max": float(np.max(res.u)),
-            "metrics": res.metrics_from(t0).to_dict(), "lead_in_s": t0,
-            "events": len(res.events), "fallbacks": res.fallbacks,
-            "guard_clips": res.guard_clips,
-            "not_ok_steps": int(sum(1 for s in res.status if s.value not in ("ok", "open_loop"))),
-            "solve_ms_median": float(np.median(res.solve_time_s) * 1e3)}
+def task_runner(payload: tuple[Task, str | None]) -> dict[str, TaskResult]:
+    """Entry point of a sweep worker: ``payload = (task, out folder or None)``.
+
+    Returns ``{"result": <typed result>}`` (the executor's rows are mappings).
+    """
+    task, out = payload
+    return {"result": run_task(task, None if out is None else Path(out))}
 
 
-def run_task(task: Task, out: Path | None = None) -> dict[str, Any]:
-    """Run one task; returns JSON-ready data (and writes its log under ``out/logs``)."""
-    t0 = time.perf_counter()
-    a = task.args
-    data: dict[str, Any] = {"kind": task.kind, "key": task.key}
-    if task.kind == "audit":
-        from tcawrist.analysis.audit import audit
-
-        data["audit"] = audit(tp.load(a["preset"])).as_dict()
-    elif task.kind == "validation":
-        from tcawrist.experiments.common import fitted_sine_peak
-        from tcawrist.experiments.validation import run_validation
-
-        rows, runs = run_validation(tp.load(a["preset"]), quick=a["quick"],
-                                    sine_peak_W=fitted_sine_peak(a["fit_record"]))
-        data["rows"] = [r.__dict__ for r in rows]
-        data["runs"] = {k: {"t": _decimate(m.t), "theta_meas": _decimate(m.theta),
-                            "theta_pred": _decimate(p.theta), "phi_meas": _decimate(m.phi),
-                            "phi_pred": _decimate(p.phi), "t_u": _decimate(m.t, 240),
-                            "u": np.asarray(m.u)[::max(1, len(m.u) // 240)].tolist()}
-                        for k, (m, p) in runs.items()}
-        if out is not None:
-            for k, (m, _) in runs.items():
-                m.save(out / "logs" / f"validation-{k.replace('#', '')}.csv")
-    elif task.kind == "workspace":
-        from tcawrist.experiments.tracking import workspace_runs
-
-        runs = workspace_runs(tp.load(a["preset"]))
-        data["runs"] = {k: _closed_loop_data(r) for k, r in runs.items()}
-        if out is not None:
-            for k, r in runs.items():
-                r.save(out / "logs" / f"workspace-{k}.csv")
-    elif task.kind == "bandwidth":
-        from tcawrist.experiments.tracking import bandwidth_search
-
-        f, trials = bandwidth_search(tp.load(a["preset"]), a["controller"],
-                                     rel_tol=0.25 if a["quick"] else 0.05)
-        data["frequency_Hz"], data["trials"] = f, trials
-    elif task.kind == "track":
-        from tcawrist.experiments.tracking import run_case
-
-        res = run_case(tp.load(a["preset"]), a["case"], a["family"], cycles=a["cycles"])
-        data.update(_closed_loop_data(res))
-        data["case"] = a["case"].__dict__
-        if out is not None:
-            res.save(out / "logs" / f"track-{task.key}.csv")
-    else:
-        raise ValueError(f"unknown task kind {task.kind!r}")
-    data["wall_s"] = time.perf_counter() - t0
-    return data
+def run_serial(tasks: Sequence[Task], out: Path | None = None,
+               on_done: OnDone | None = None) -> list[TaskResult]:
+    """Run the tasks one after the other in this process."""
+    results = []
+    for i, t in enumerate(tasks):
+        results.append(run_task(t, out))
+        if on_done is not None:
+            on_done(t, results[-1], i + 1, len(tasks))
+    return results
 
 
-def reproduce(out: Path, quick: bool = False, jobs: int = 1,
-              on_done: Callable[[Task, dict], None] | None = None) -> dict[str, dict]:
-    """Run every task (in ``jobs`` processes) and return ``{task key: data}``."""
-    (out / "logs").mkdir(parents=True, exist_ok=True)
+# ----------------------------------------------------------------------- results
+@dataclass(frozen=True)
+class RunInfo:
+    """Facts of one run: mode, workers, wall time (s) and each task's wall time (s)."""
+
+    quick: bool
+    jobs: int
+    wall_s: float
+    seed: int = 0
+    task_wall_s: Mapping[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class ReproductionResults:
+    """Every typed result of a reproduction run.
+
+    Attributes
+    ----------
+    audits, implies
+        By preset (:data:`AUDIT_PRESETS`).
+    validation, workspace
+        EXP#1-#4 and the workspace runs (main preset).
+    bandwidth
+        By :class:`~tcawrist.experiments.tasks.BandwidthKey`.
+    tracking
+        By :class:`~tcawrist.experiments.tasks.TrackKey` (main preset and mini).
+    run
+        Run facts.
+    main_preset, mini_preset
+        Which preset the behaviour tables and the mini table use.
+    """
+
+    audits: Mapping[str, AuditResult]
+    implies: Mapping[str, ImpliesResult]
+    validation: ValidationResult | None
+    workspace: WorkspaceResult | None
+    bandwidth: Mapping[BandwidthKey, BandwidthResult]
+    tracking: Mapping[TrackKey, TrackResult]
+    run: RunInfo
+    main_preset: str = MAIN_PRESET
+    mini_preset: str = MINI_PRESET
+
+    @classmethod
+    def collect(cls, tasks: Sequence[Task], results: Iterable[TaskResult], run: RunInfo,
+                main_preset: str = MAIN_PRESET, mini_preset: str = MINI_PRESET
+                ) -> ReproductionResults:
+        """Sort the results of ``tasks`` (same order) by kind and key."""
+        audits: dict[str, AuditResult] = {}
+        implies: dict[str, ImpliesResult] = {}
+        bandwidth: dict[BandwidthKey, BandwidthResult] = {}
+        tracking: dict[TrackKey, TrackResult] = {}
+        validation = workspace = None
+        walls = {}
+        for t, r in zip(tasks, results, strict=True):
+            walls[t.name] = float(r.wall_s)
+            if isinstance(r, AuditResult):
+                audits[r.preset] = r
+            elif isinstance(r, ImpliesResult):
+                implies[r.preset] = r
+            elif isinstance(r, ValidationResult):
+                validation = r
+            elif isinstance(r, WorkspaceResult):
+                workspace = r
+            elif isinstance(r, BandwidthResult):
+                bandwidth[r.key] = r
+            elif isinstance(r, TrackResult):
+                tracking[r.key] = r
+            else:
+                raise TypeError(f"{t.name}: unexpected result {type(r).__name__}")
+        run = RunInfo(run.quick, run.jobs, run.wall_s, run.seed, walls)
+        return cls(audits, implies, validation, workspace, bandwidth, tracking, run,
+                   main_preset, mini_preset)
+
+    def track(self, preset: str, controller: ControllerKind, trajectory: str,
+              load_g: float = 0.0, airflow: bool = False) -> TrackResult | None:
+        """The tracking run of that key, or None if it was not run."""
+        return self.tracking.get(TrackKey(preset, controller, trajectory, load_g, airflow))
+
+    def loads_g(self, preset: str) -> tuple[float, ...]:
+        """Payloads run on ``preset`` (g), ascending."""
+        return tuple(sorted({k.load_g for k in self.tracking if k.preset == preset}))
+
+    def to_json(self) -> dict[str, Any]:
+        """The contents of ``results.json`` (docs/reproduction.md documents the layout).
+
+        Every number has a provenance tag in ``"provenance"``
+        (:func:`tcawrist.experiments.provenance.tag_results`).
+        """
+        from tcawrist.experiments.provenance import tag_results
+        from tcawrist.experiments.report import improvement_rows, mini_improvements
+
+        out: dict[str, Any] = {"format": RESULTS_FORMAT, "wall_time_s": self.run.wall_s,
+                               "quick": self.run.quick, "jobs": self.run.jobs,
+                               "seed": self.run.seed,
+                               "presets": {"main": self.main_preset, "mini": self.mini_preset}}
+        for preset, a in self.audits.items():
+            out[f"audit_{preset}"] = a.report.as_dict()
+        out["plausibility"] = {p: {**r.report.as_dict(), "reach_phi90_deg": r.reach_phi90_deg,
+                                   "circle20_limit_Hz": r.circle20_limit_Hz,
+                                   "plate_radius_m": r.plate_radius_m}
+                               for p, r in self.implies.items()}
+        if self.validation is not None:
+            out["validation"] = {"rows": [asdict(r) for r in self.validation.rows],
+                                 "pct": asdict(self.validation.percent),
+                                 "sine_peak_W": self.validation.sine_peak_W}
+        if self.workspace is not None:
+            ws = {k: {**d.metrics, "T_max": d.max_temperature_C, **d.counts()}
+                  for k, d in self.workspace.runs.items()}
+            ws["stop"] = asdict(self.workspace.stop)
+            out["workspace"] = ws
+        for key, b in sorted(self.bandwidth.items()):
+            out[f"bandwidth_{key.slug}"] = b.frequency_Hz
+        out["bandwidth_runs"] = {
+            key.slug: {"trials": [[t.frequency_Hz, t.max_error_deg, t.ok, t.fallbacks,
+                                   t.guard_clips] for t in b.trials],
+                       "fallbacks": b.fallbacks, "guard_clips": b.guard_clips}
+            for key, b in sorted(self.bandwidth.items())}
+        for row in improvement_rows(self):
+            out[row.json_key] = list(row.values)
+        tracking: dict[str, dict[str, Any]] = {}
+        for key, r in self.tracking.items():
+            d = r.data
+            tracking.setdefault(key.preset, {})[key.slug] = {
+                "key": key.as_dict(), "metrics": dict(d.metrics), "T_max": d.max_temperature_C,
+                "u_max": d.max_power_W, **d.counts()}
+        out["tracking"] = tracking
+        mini = mini_improvements(self)
+        mbw = self.bandwidth.get(BandwidthKey(self.mini_preset, NMPC))
+        ma = self.audits.get(self.mini_preset)
+        out["mini"] = {"improvement_theta_rmse": mini[0], "improvement_phi_rmse": mini[1],
+                       "bandwidth_Hz": None if mbw is None else mbw.frequency_Hz,
+                       "reach_deg": None if ma is None else ma.report.reach_full_circle_deg}
+        out["provenance"] = tag_results(out)
+        out["task_wall_s"] = dict(self.run.task_wall_s)
+        return out
+
+
+def reproduce(out: Path | None, quick: bool = False, jobs: int = 1,
+              run_tasks: TaskRunner = run_serial, on_done: OnDone | None = None
+              ) -> ReproductionResults:
+    """Run every task of :func:`plan` and collect the typed results.
+
+    Parameters
+    ----------
+    out
+        Output folder (logs go to ``out/logs``); None: no logs.
+    quick
+        The shorter plan.
+    jobs
+        Worker count, recorded in the results (the runner decides how many run).
+    run_tasks
+        Task runner (default :func:`run_serial`; the CLI passes one on the sweep executor).
+    on_done
+        Called once per finished task.
+    """
+    if out is not None:
+        (out / "logs").mkdir(parents=True, exist_ok=True)
     tasks = plan(quick)
-    results: dict[str, dict] = {}
-    if jobs <= 1:
-        for t in tasks:
-            results[t.key] = run_task(t, out)
-            if on_done:
-                on_done(t, results[t.key])
-        return results
-    # warm the compiled-model cache once, so that workers do not all compile at the start
-    from tcawrist.model import WristModel
-
-    WristModel(tp.load("paper"))
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futs = {pool.submit(run_task, t, out): t for t in tasks}
-        for fut in as_completed(futs):
-            t = futs[fut]
-            results[t.key] = fut.result()
-            if on_done:
-                on_done(t, results[t.key])
-    return {t.key: results[t.key] for t in tasks}
+    t0 = time.perf_counter()
+    results = run_tasks(tasks, out, on_done)
+    return ReproductionResults.collect(tasks, results,
+                                       RunInfo(quick, jobs, time.perf_counter() - t0))

@@ -115,7 +115,8 @@ def bandwidth_search(p: WristParams, controller: str = "nmpc", theta_deg: float 
     :func:`tcawrist.analysis.audit.circle_frequency_limit_within`, so that the two compare
     (a controller cannot beat that physical limit). Each run holds the circle's first pose
     for the lead-in. Bisection in log-frequency; returns the frequency and the trials
-    ``[(f, max_error_deg, ok), ...]``.
+    ``[(f, max_error_deg, ok, fallbacks, guard_clips), ...]`` (the last two: the loop's
+    controller fallbacks and thermal-guard clips of that run).
     """
     trials = []
 
@@ -127,7 +128,7 @@ def bandwidth_search(p: WristParams, controller: str = "nmpc", theta_deg: float 
         m = res.metrics_from(LEAD_IN_S + (cycles - 1) / f)
         err = math.degrees(m.topview_me)
         good = err <= tolerance_frac * theta_deg
-        trials.append((f, err, good))
+        trials.append((f, err, good, int(res.fallbacks), int(res.guard_clips)))
         return good
 
     if not ok(f_lo):
