@@ -160,24 +160,74 @@ def app():
 
 
 def test_cli_track_pid(app, tmp_path):
-    res = CliRunner().invoke(app, ["track", "--trajectory", "square", "--duration", "3",
-                                   "--method", "rk4", "--load", "150g", "--wind", "1.5",
-                                   "--out", str(tmp_path), "-o", "side_deg=4", "--skip", "1"])
+    res = CliRunner().invoke(app, ["track", "--controller", "pid", "--trajectory", "square",
+                                   "--duration", "3", "--lead-in", "1", "--method", "rk4",
+                                   "--load", "150g", "--wind", "1.5", "--out", str(tmp_path),
+                                   "-o", "side_deg=4", "--skip", "1"])
     assert res.exit_code == 0, res.output
     assert "bending angle" in res.output and "RMSE" in res.output
+    assert "after the 1 s lead-in" in res.output
     js = json.loads((tmp_path / "track_square_pid_metrics.json").read_text())
     assert js["meta"]["tcas_per_side"] == 2 and js["meta"]["wind_factor"] == 1.5
     assert js["max_power_W"] <= 14.4 + 1e-9  # two TCAs per side: P_max = 14.4 W
-    assert "theta_rmse_deg" in js["metrics"] and "metrics_from_1s" in js
+    assert "theta_rmse_deg" in js["metrics"] and "metrics_from_2s" in js
+    assert js["metrics_from_s"] == 1.0 and js["lead_in_s"] == 1.0
+    # the metrics exclude the lead-in: 20 samples after t = 1 s (of 41 rows)
+    assert js["metrics"]["n_samples"] < js["metrics_whole_run"]["n_samples"]
+    assert (js["model"], js["plant"], js["controller"]) == (
+        "calibrated", "calibrated+twin", "pid-paper")
+    assert js["trajectory_options"] == {"side_deg": 4.0, "period_s": 60.0}
     log = read_log(tmp_path / "track_square_pid.csv")
-    assert len(log.t) == 31
+    assert len(log.t) == 41
     assert (tmp_path / "track_square_pid_top_view.png").stat().st_size > 1000
+    # a second run into the same folder refuses before computing, the first run intact
+    before = (tmp_path / "track_square_pid.csv").read_bytes()
+    again = CliRunner().invoke(app, ["track", "--controller", "pid", "--trajectory", "square",
+                                     "--duration", "3", "--out", str(tmp_path)])
+    assert again.exit_code == 2 and "pass --overwrite" in again.output
+    assert (tmp_path / "track_square_pid.csv").read_bytes() == before
+
+
+def test_cli_track_defaults_are_the_headline_comparison(app):
+    """With no options: the paper's circle (20°, 60 s) after a 30 s lead-in, NMPC with the
+    EKF on the calibrated model, against the twin of that model."""
+    import typer.main
+
+    from tcawrist.cli.track import TWIN_OF_MODEL
+
+    cmd = typer.main.get_command(app).commands["track"]
+    d = {p.name: p.default for p in cmd.params}
+    assert (d["trajectory"], d["controller"], d["model"], d["plant"], d["sizes"],
+            d["lead_in"]) == ("circle", "nmpc", "calibrated", TWIN_OF_MODEL, "calibrated",
+                              30.0)
+    from tcawrist.experiments.scenario import ControllerKind
+    from tcawrist.experiments.tracking import track_options
+
+    assert ControllerKind.parse("nmpc") is ControllerKind.NMPC_EKF
+    assert dict(track_options("calibrated", "circle")) == {"radius_deg": 20.0,
+                                                           "period_s": 60.0}
+
+
+def test_cli_track_names_model_plant_and_controller(app, tmp_path):
+    res = CliRunner().invoke(app, ["track", "--duration", "0.5", "--lead-in", "0.5",
+                                   "--method", "rk4", "--out", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    flat = " ".join(res.output.split())
+    assert "controller nmpc-ekf (estimator: EKF" in flat
+    assert "model calibrated, plant calibrated+twin" in flat
+    assert "after a 0.5 s lead-in (excluded from the metrics)" in flat
+    assert "radius_deg=20, period_s=60" in flat
+    js = json.loads((tmp_path / "track_circle_nmpc_metrics.json").read_text())
+    assert (js["controller"], js["model"], js["plant"]) == ("nmpc-ekf", "calibrated",
+                                                            "calibrated+twin")
+    assert "EKF" in js["estimator"] and js["meta"]["plant_params"] == "calibrated+twin"
 
 
 def test_cli_warns_unreachable_and_validates(app, tmp_path, monkeypatch):
     run = CliRunner()
     res = run.invoke(app, ["track", "--trajectory", "steps", "--duration", "0.5", "--method",
-                           "rk4", "--out", str(tmp_path)])
+                           "rk4", "--lead-in", "0", "--model", "paper", "--plant", "twin",
+                           "--controller", "pid", "--out", str(tmp_path)])
     assert res.exit_code == 0, res.output
     assert "warning" in res.output and "leaves the quasi-static reachable set" in res.output
     bad = run.invoke(app, ["track", "--load", "50 lb", "--out", str(tmp_path)])
@@ -188,6 +238,14 @@ def test_cli_warns_unreachable_and_validates(app, tmp_path, monkeypatch):
     assert bad.exit_code == 2 and "--trajectory" in bad.output
     bad = run.invoke(app, ["track", "--controller", "lqr", "--out", str(tmp_path)])
     assert bad.exit_code == 2 and "unknown 'lqr'" in bad.output
+    bad = run.invoke(app, ["track", "--duration", "1e9", "--out", str(tmp_path / "x")])
+    assert bad.exit_code == 2 and "the limit is 1,000,000 periods" in bad.output
+    bad = run.invoke(app, ["track", "--skip", "1000", "--out", str(tmp_path / "x")])
+    assert bad.exit_code == 2 and "--skip: 1000 s is not inside the run" in bad.output
+    bad = run.invoke(app, ["track", "--duration", "0.01", "--lead-in", "0",
+                           "--out", str(tmp_path / "x")])
+    assert bad.exit_code == 2 and "shorter than one period" in bad.output
+    assert not (tmp_path / "x").exists()
 
 
 def test_make_reference_used_by_loop_is_strict():

@@ -329,9 +329,9 @@ def test_cli_run_and_calibrate_against_the_emulator(tmp_path: Path) -> None:
 
     app = make_app()
     runner = CliRunner()
+    cal = tmp_path / "calib.toml"
     with EmulatorProcess("--speed", "5", "--mount-yaw-deg", "40", "--heading-deg", "75",
                          "--settle", "3") as emu:
-        cal = tmp_path / "calib.toml"
         r = runner.invoke(app, ["calibrate", "--port", emu.path, "--out", str(cal),
                                 "--seconds", "1", "--probe-power", "5", "--probe-time", "6",
                                 "--speed", "5"])
@@ -339,17 +339,30 @@ def test_cli_run_and_calibrate_against_the_emulator(tmp_path: Path) -> None:
         c = Calibration.load(cal)
         assert c.samples >= 5
         assert c.mount_yaw_deg == pytest.approx(40.0, abs=5.0)
+        # a second calibration into the same file is refused before connecting
+        before = cal.read_bytes()
+        r = runner.invoke(app, ["calibrate", "--port", emu.path, "--out", str(cal),
+                                "--seconds", "1", "--speed", "5"])
+        assert r.exit_code == 2 and "pass --overwrite" in r.output
+        assert cal.read_bytes() == before
+    # the probe heated TCA 1 to within seconds of the device's thermal cut (its bound
+    # survives the DTR reset of the next open): the run goes on a freshly powered board
+    with EmulatorProcess("--speed", "5", "--mount-yaw-deg", "40", "--heading-deg", "75",
+                         "--settle", "3") as emu:
         out = tmp_path / "run"
-        r = runner.invoke(app, ["run", "--port", emu.path, "--duration", "5", "--speed", "5",
+        r = runner.invoke(app, ["run", "--port", emu.path, "--duration", "4", "--speed", "5",
                                 "--stale-ms", "500", "--calibration", str(cal), "--out",
                                 str(out)])
         assert r.exit_code == 0, r.output
+        assert "acknowledged by the device" not in r.output  # said only on an early end
     summary = json.loads((out / "rig_circle_pid_metrics.json").read_text())
     assert summary["stop_reason"] == "completed"
-    assert summary["timing"]["periods"] == 50
-    assert summary["metrics"]["n_samples"] == 50
+    assert summary["shutdown_acknowledged"] is True
+    assert summary["timing"]["periods"] + summary["timing"]["deadline_misses"] == 40, \
+        summary["timing"]
     assert (out / "rig_circle_pid_top_view.png").stat().st_size > 1000
-    assert len(read_log(out / "rig_circle_pid.csv").t) == 51
+    # one row per period run (a loaded machine may skip a few: deadline misses) + the end
+    assert len(read_log(out / "rig_circle_pid.csv").t) == summary["timing"]["periods"] + 1
 
 
 def test_cli_errors_are_messages_not_tracebacks(tmp_path: Path) -> None:

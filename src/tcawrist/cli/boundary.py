@@ -82,6 +82,28 @@ def _fail_line(msg: str) -> None:
     typer.secho(f"error: {msg}", fg=typer.colors.RED, err=True)
 
 
+def _is_parser_error(exc: BaseException) -> bool:
+    """A click exception (typer vendors its own click: matched by shape, not by class)."""
+    return callable(getattr(exc, "format_message", None)) and isinstance(
+        getattr(exc, "exit_code", None), int)
+
+
+def _show_parser_error(exc: Any) -> int:
+    ctx = getattr(exc, "ctx", None)
+    if type(exc).__name__ == "NoArgsIsHelpError":  # no arguments: the help, as before
+        if ctx is not None:
+            ctx.command.get_help(ctx)  # typer prints its rich help here
+        else:
+            exc.show()
+        return int(exc.exit_code)
+    if exc.exit_code == EXIT_USAGE:  # a usage error: unknown option, bad value, ...
+        cmd = ctx.command_path if ctx is not None else "tcawrist"
+        _fail_line(f"{_one_line(exc.format_message())}; see '{cmd} --help'")
+    else:
+        _fail_line(_one_line(exc.format_message()))
+    return int(exc.exit_code)
+
+
 class ErrorBoundary(TyperGroup):
     """A typer group whose :meth:`main` turns every failure into one line and an exit code."""
 
@@ -94,27 +116,20 @@ class ErrorBoundary(TyperGroup):
             rv = super().main(args=argv, prog_name=prog_name, complete_var=complete_var,
                               standalone_mode=False, **extra)
             code = rv if isinstance(rv, int) and not isinstance(rv, bool) else 0
-        except click.exceptions.NoArgsIsHelpError as exc:
-            exc.show()
-            code = exc.exit_code
-        except click.UsageError as exc:
-            cmd = exc.ctx.command_path if exc.ctx is not None else "tcawrist"
-            _fail_line(f"{_one_line(exc.format_message())}; see '{cmd} --help'")
-            code = EXIT_USAGE
-        except click.ClickException as exc:
-            _fail_line(_one_line(exc.format_message()))
-            code = exc.exit_code
-        except click.Abort:
+        except (click.Abort, typer.Abort):
             _fail_line("aborted")
             code = EXIT_INTERRUPTED
         except KeyboardInterrupt:
             _fail_line("interrupted")
             code = EXIT_INTERRUPTED
         except Exception as exc:  # noqa: BLE001 - the boundary: one line, never a traceback
-            if debug:
+            if _is_parser_error(exc):
+                code = _show_parser_error(exc)
+            elif debug:
                 raise
-            msg, code = describe_exception(exc)
-            _fail_line(msg)
+            else:
+                msg, code = describe_exception(exc)
+                _fail_line(msg)
         if not standalone_mode:
             return code
         sys.exit(code)

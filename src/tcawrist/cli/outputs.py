@@ -55,14 +55,29 @@ def _check_name(path: Path, option: str) -> None:
                               f"{NAME_MAX} bytes; choose a shorter {option}")
 
 
+def _writable(folder: Path) -> str | None:
+    """None if a file can be created in ``folder`` (tried: a probe folder made and removed,
+    which also holds for root and read-only mounts), else the reason."""
+    try:
+        probe = tempfile.mkdtemp(prefix=".tcawrist-probe-", dir=folder)
+    except OSError as exc:
+        return exc.strerror or str(exc)
+    try:
+        os.rmdir(probe)
+    except OSError:
+        pass
+    return None
+
+
 def _check_parent(path: Path, option: str) -> None:
     """The folder of ``path`` exists and is writable, or can be created."""
     anc = existing_ancestor(path.parent)
     if not anc.is_dir():
         raise OutputError(f"{option}: {anc} is a file, not a folder; choose another {option}")
-    if not os.access(anc, os.W_OK | os.X_OK):
-        raise OutputError(f"{option}: cannot write in {anc} (permission denied); choose a "
-                          f"writable folder for {option}")
+    why = _writable(anc)
+    if why is not None:
+        raise OutputError(f"{option}: cannot write in {anc} ({why}); choose a writable "
+                          f"folder for {option}")
 
 
 def check_folder(folder: Path, option: str = "--out") -> None:
@@ -80,9 +95,10 @@ def check_folder(folder: Path, option: str = "--out") -> None:
     anc = existing_ancestor(folder)
     if not anc.is_dir():
         raise OutputError(f"{option}: {anc} is a file, not a folder; choose another {option}")
-    if not os.access(anc, os.W_OK | os.X_OK):
-        raise OutputError(f"{option}: cannot write in {anc} (permission denied); choose a "
-                          f"writable {option}")
+    why = _writable(anc)
+    if why is not None:
+        raise OutputError(f"{option}: cannot write in {anc} ({why}); choose a writable "
+                          f"{option}")
 
 
 def check_outputs(targets: Iterable[tuple[Path, str]], *, overwrite: bool = False,

@@ -19,6 +19,51 @@ EXIT_FAULT = 1
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 
+#: Bounds of the rig options (docs/hardware.md, "rig run options and their bounds").
+STALE_MS_RANGE = (1.0, 2000.0)
+RECONNECT_S_RANGE = (0.0, 60.0)
+BOOT_WAIT_S_RANGE = (0.0, 60.0)
+SPEED_RANGE = (0.01, 100.0)
+RATE_HZ_RANGE = (0.5, 200.0)
+IMU_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600)
+#: Largest relative difference between --speed and the device clock's measured rate.
+SPEED_TOLERANCE = 0.3
+#: Host wall time over which the device clock's rate is measured before a run (s).
+SPEED_PROBE_S = 0.6
+
+
+def _in(name: str, value: float, lo: float, hi: float, unit: str = "") -> None:
+    """``lo <= value <= hi`` and finite, else a one-line error naming the option."""
+    if not (math.isfinite(value) and lo <= value <= hi):
+        _fail(f"{name}: must be in [{lo:g}, {hi:g}]{unit}, got {value:g}")
+
+
+def _check_speed(link: Any, speed: float, wait_s: float = SPEED_PROBE_S) -> float | None:
+    """The device clock's rate against the wall clock; refuse a run if it is not ``speed``.
+
+    A real board runs at 1; ``rig emulate --speed S`` at S. Measured from the telemetry time
+    stamps over ``wait_s`` of host time (None if the device sent too little telemetry).
+    """
+    import time
+
+    end = time.monotonic() + wait_s / max(1.0, min(speed, 4.0)) + wait_s
+    got = None
+    while time.monotonic() < end:
+        got = link.device_time_ratio()
+        if got is not None and got[1] >= wait_s:
+            break
+        time.sleep(0.02)
+    if got is None or got[1] < 0.2:
+        return None
+    ratio = got[0]
+    if abs(ratio - speed) > SPEED_TOLERANCE * speed:
+        hint = (f"an emulator started with --speed {ratio:.3g}? pass --speed {ratio:.3g}"
+                if abs(ratio - 1.0) > SPEED_TOLERANCE else
+                "a real board runs in real time: drop --speed (or pass --speed 1)")
+        _fail(f"--speed {speed:g}: the device's clock runs {ratio:.3g}x the wall clock (its "
+              f"telemetry time over {got[1]:.2f} s); {hint}")
+    return ratio
+
 
 def _fail(msg: str, code: int = EXIT_USAGE) -> None:
     typer.secho(f"error: {msg}", fg=typer.colors.RED, err=True)
@@ -54,8 +99,11 @@ def _link_config(params_name: str, channels: str, duty_cap: float, boot_wait: fl
 
 def make_app() -> typer.Typer:
     """The ``rig`` sub-application."""
+    from tcawrist.cli.boundary import ErrorBoundary
+
     rig = typer.Typer(help="The physical rig: emulate it, calibrate the IMU, run a "
-                      "controller on it (docs/hardware.md).", no_args_is_help=True)
+                      "controller on it (docs/hardware.md).", no_args_is_help=True,
+                      cls=ErrorBoundary, pretty_exceptions_enable=False)
 
     @rig.command()
     def emulate(
@@ -111,8 +159,30 @@ def make_app() -> typer.Typer:
         Prints the pty path (and the IMU pty path with --imu-pty) on stdout, then runs
         until killed or --die-after.
         """
+        from tcawrist import params as pmod
+        from tcawrist.cli.outputs import OutputError, check_outputs
         from tcawrist.hardware.emulator import EmulatorConfig, serve
 
+        try:
+            pmod.load(params)
+        except pmod.ParameterError as exc:
+            _fail(f"--params: {exc}")
+        for name, v in (("--delay-ms", delay_ms), ("--boot-delay", boot_delay),
+                        ("--replug-downtime", replug_downtime), ("--settle", settle)):
+            _in(name, v, 0.0, 3600.0, " (emulated s or ms)")
+        for name, v in (("--mount-yaw-deg", mount_yaw), ("--heading-deg", heading),
+                        ("--base-tilt-deg", base_tilt)):
+            _in(name, v, -360.0, 360.0, " deg")
+        _in("--imu-noise-deg", imu_noise, 0.0, 90.0, " deg")
+        if not 0 <= protocol_version <= 255:
+            _fail(f"--protocol-version: must be in 0..255, got {protocol_version}")
+        try:
+            if trace is not None:  # the trace is appended to: an existing one is kept
+                check_outputs([(trace, "--trace")], overwrite=True)
+            if link is not None:
+                check_outputs([(Path(link), "--link")], overwrite=True)
+        except OutputError as exc:
+            _fail(str(exc))
         try:
             cfg = EmulatorConfig(
                 speed=speed, params=params, link_path=link, drop_fraction=drop,
@@ -158,12 +228,15 @@ def make_app() -> typer.Typer:
             "--speed", help="Only against 'rig emulate --speed': its time scale.")] = 1.0,
         boot_wait: Annotated[float, typer.Option(
             "--boot-wait", help="Wait for the boot HELLO_REPLY (s).")] = 3.0,
+        overwrite: Annotated[bool, typer.Option(
+            "--overwrite", help="Replace an existing calibration file.")] = False,
     ) -> None:
         """Record the rest pose at zero power (and optionally the mounting yaw)."""
         import time
 
         import numpy as np
 
+        from tcawrist.cli.outputs import OutputError, Staged, check_outputs
         from tcawrist.hardware.link import N100Reader, RigError, RigLink
         from tcawrist.hardware.orientation import (
             Calibration,
@@ -171,11 +244,23 @@ def make_app() -> typer.Typer:
             average_quaternion,
         )
 
-        if not (seconds > 0 and speed > 0 and probe_power >= 0 and probe_time > 0):
-            _fail("--seconds, --speed and --probe-time must be > 0, --probe-power >= 0")
-        _, cfg = _link_config(params, channels, 0.8, boot_wait)
+        _in("--seconds", seconds, 0.1, 600.0, " s")
+        _in("--probe-time", probe_time, 0.1, 120.0, " s")
+        _in("--speed", speed, *SPEED_RANGE)
+        _in("--boot-wait", boot_wait, *BOOT_WAIT_S_RANGE, " s")
+        if imu_baud not in IMU_BAUDS:
+            _fail(f"--imu-baud: expected one of {', '.join(map(str, IMU_BAUDS))}, got "
+                  f"{imu_baud}")
         if out.suffix not in (".toml", ".json"):
             _fail(f"--out: calibration files end in .toml or .json, got {out}")
+        try:
+            check_outputs([(out, "--out")], overwrite=overwrite,
+                          inputs=[Path(params)] if Path(params).is_file() else [])
+        except OutputError as exc:
+            _fail(str(exc))
+        _, cfg = _link_config(params, channels, 0.8, boot_wait)
+        _in("--probe-power", probe_power, 0.0, float(min(cfg.max_power_W) * 0.8),
+            " W (0 to the capped P_max)")
         imu = None
         try:
             with RigLink(port, cfg) as link:
@@ -192,21 +277,28 @@ def make_app() -> typer.Typer:
                         return None
                     return tel.quaternion
 
-                def record(dur: float, powers: Any) -> np.ndarray:
-                    qs, end = [], time.monotonic() + dur / speed
-                    while time.monotonic() < end:
-                        link.set_powers(powers)
-                        q = sample()
-                        if q is not None:
-                            qs.append(q)
-                        time.sleep(0.05 / speed)
+                def record(dur: float, powers: Any, what: str) -> np.ndarray:
+                    from tcawrist.cli.progress import progress_callback
+
+                    t0 = time.monotonic()
+                    qs, end = [], t0 + dur / speed
+                    with progress_callback(what, unit="s",
+                                           enabled=dur / speed > 2) as cb:
+                        while time.monotonic() < end:
+                            link.set_powers(powers)
+                            q = sample()
+                            if q is not None:
+                                qs.append(q)
+                            if cb is not None:
+                                cb(min(dur, (time.monotonic() - t0) * speed), dur)
+                            time.sleep(0.05 / speed)
                     if len(qs) < 5:
                         raise RigError("calibrate: fewer than 5 IMU samples: the IMU is stale "
                                        "(check the N100 wiring and baud rate)")
                     return np.asarray(qs)
 
                 typer.echo(f"recording the rest pose at zero power for {seconds:g} s ...")
-                qs = record(seconds, np.zeros(3))
+                qs = record(seconds, np.zeros(3), "rest pose")
                 rest, spread = average_quaternion(qs)
                 cal = Calibration(tuple(rest), samples=len(qs),
                                   rest_spread_deg=math.degrees(spread),
@@ -215,7 +307,7 @@ def make_app() -> typer.Typer:
                 if mount_yaw is None and probe_power > 0:
                     typer.echo(f"heating TCA 1 with {probe_power:g} W for {probe_time:g} s to "
                                f"find the mounting yaw ...")
-                    qh = record(probe_time, np.array([probe_power, 0.0, 0.0]))
+                    qh = record(probe_time, np.array([probe_power, 0.0, 0.0]), "heating TCA 1")
                     link.set_powers(np.zeros(3))
                     th, ph = Calibration(tuple(rest)).pose(qh[-1])
                     if th < math.radians(0.5):
@@ -233,7 +325,8 @@ def make_app() -> typer.Typer:
         finally:
             if imu is not None:
                 imu.close()
-        cal.save(out)
+        with Staged([out], overwrite=overwrite) as st:
+            cal.save(st.path(out))
         typer.echo(f"rest quaternion {np.round(cal.rest_quaternion, 5).tolist()} from "
                    f"{cal.samples} samples (spread {cal.rest_spread_deg:.3f}°), mounting yaw "
                    f"{cal.mount_yaw_deg:.1f}°; wrote {out}")
@@ -284,6 +377,8 @@ def make_app() -> typer.Typer:
         from rich.console import Console
         from rich.live import Live
 
+        from tcawrist.cli.limits import RunLengthError, check_run_length
+        from tcawrist.cli.outputs import OutputError, Staged, check_folder, check_outputs
         from tcawrist.cli.track import parse_options
         from tcawrist.control.loop import LoopError, run_closed_loop
         from tcawrist.control.safety import ThermalMemory, ThermalMemoryError
@@ -297,12 +392,17 @@ def make_app() -> typer.Typer:
             kind = ControllerKind.parse(controller)
         except ValueError as exc:
             _fail(f"--controller: {exc}")
-        if not (math.isfinite(rate) and 0.5 <= rate <= 200):
-            _fail(f"--rate: must be in 0.5..200 Hz, got {rate}")
+        _in("--rate", rate, *RATE_HZ_RANGE, " Hz")
         if duration is not None and not (math.isfinite(duration) and duration > 0):
             _fail(f"--duration: must be > 0 s, got {duration}")
-        if not (speed > 0 and reconnect >= 0 and stale_ms > 0):
-            _fail("--speed and --stale-ms must be > 0, --reconnect-s >= 0")
+        _in("--stale-ms", stale_ms, *STALE_MS_RANGE, " ms (the firmware flags an IMU "
+            "frame older than 100 ms as stale)")
+        _in("--reconnect-s", reconnect, *RECONNECT_S_RANGE, " s")
+        _in("--speed", speed, *SPEED_RANGE)
+        _in("--boot-wait", boot_wait, *BOOT_WAIT_S_RANGE, " s")
+        if imu_baud not in IMU_BAUDS:
+            _fail(f"--imu-baud: expected one of {', '.join(map(str, IMU_BAUDS))}, got "
+                  f"{imu_baud}")
         try:
             opts = parse_options(option)
             from tcawrist.control.references import make_reference
@@ -311,34 +411,64 @@ def make_app() -> typer.Typer:
         except ValueError as exc:
             _fail(str(exc))
         dur = ref.duration if duration is None else duration
+        dt = 1.0 / rate
+        try:
+            check_run_length(dur, dt, kind=kind.family, dt_option="--rate")
+        except RunLengthError as exc:
+            _fail(str(exc))
+        if calibration is not None and not calibration.is_file():
+            _fail(f"--calibration: {calibration} is "
+                  + ("a folder" if calibration.is_dir() else "not a file")
+                  + "; give the file written by 'tcawrist rig calibrate'")
         try:
             cal = Calibration.load(calibration) if calibration else None
         except CalibrationError as exc:
             _fail(f"--calibration: {exc}")
+        except (UnicodeDecodeError, ValueError) as exc:
+            _fail(f"--calibration: {calibration} is not a calibration file "
+                  f"({type(exc).__name__}); give the file written by 'tcawrist rig "
+                  f"calibrate'")
+        stem = f"rig_{trajectory}_{controller.strip().lower()}"
+        log_path, js, png = (out / f"{stem}.csv", out / f"{stem}_metrics.json",
+                             out / f"{stem}_top_view.png")
+        inputs = [x for x in (calibration, Path(model)) if x is not None and x.is_file()]
+        try:
+            check_folder(out)
+            # a rig log is a measurement: never replaced (RunLog refuses too)
+            check_outputs([(log_path, "--out"), (js, "--out"), (png, "--out")],
+                          never_overwrite=True, inputs=inputs)
+            if thermal_memory is not None:
+                check_outputs([(thermal_memory, "--thermal-memory")], overwrite=True,
+                              inputs=inputs)
+        except OutputError as exc:
+            _fail(str(exc))
         mp, cfg = _link_config(model, channels, duty_cap, boot_wait)
-        dt = 1.0 / rate
         console = Console(stderr=True)
         if cal is None:
             console.print("[yellow]warning[/]: no --calibration: the IMU's raw orientation is "
                           "taken as the straight pose")
             cal = Calibration()
+        from tcawrist.analysis.reach import reachable
+
+        for msg in reachable(mp, {trajectory: ref}).warnings():
+            console.print(f"[bold yellow]warning[/]: model '{mp.name}': {msg}")
 
         ctrl = make_controller(kind, mp, dt)
         cmodel = ctrl.model
 
-        out.mkdir(parents=True, exist_ok=True)
-        stem = f"rig_{trajectory}_{controller}"
-        if (out / f"{stem}.csv").exists():
-            _fail(f"{out / (stem + '.csv')} exists: an earlier run's log is never overwritten; "
-                  f"choose another --out")
         imu = None
         code = 0
+        delivered: bool | None = None
         try:
             with RigLink(port, cfg) as link:
                 fw = ".".join(map(str, link.hello.firmware_version))  # type: ignore[union-attr]
                 console.print(f"connected to firmware {fw} on {port} (protocol "
                               f"{link.hello.protocol_version}, cap "  # type: ignore[union-attr]
                               f"{100 * link.cap_duty / 65535:.0f} %)")
+                clock = _check_speed(link, speed)
+                if clock is None:
+                    console.print("[yellow]warning[/]: too little telemetry to check the "
+                                  "device clock against --speed")
                 if imu_port:
                     imu = N100Reader(imu_port, imu_baud)
                     imu.open()
@@ -348,10 +478,10 @@ def make_app() -> typer.Typer:
                         "trajectory": trajectory, "options": opts, "rate_Hz": rate,
                         "duration_s": dur, "model_params": mp.name, "firmware": fw,
                         "calibration": str(calibration) if calibration else None,
-                        "time_scale": speed}
+                        "time_scale": speed, "device_clock_ratio": clock}
                 memory = ThermalMemory(thermal_memory or _memory_path(port))
                 try:
-                    log_cm = RunLog(out / f"{stem}.csv", meta=meta)
+                    log_cm = RunLog(log_path, meta=meta)
                 except RunLogExistsError as exc:
                     _fail(str(exc))
                 with log_cm as log, \
@@ -365,6 +495,7 @@ def make_app() -> typer.Typer:
                     except (LoopError, ThermalMemoryError) as exc:
                         _fail(str(exc), EXIT_FAULT)
                 console.print()
+            delivered = link.shutdown_acked
         except RigError as exc:
             _fail(str(exc), EXIT_FAULT)
         finally:
@@ -372,24 +503,32 @@ def make_app() -> typer.Typer:
                 imu.close()
         summary = res.summary()
         summary.update(res.diagnostics)  # timing, link counters, rig events
-        js = out / f"{stem}_metrics.json"
-        js.write_text(json.dumps(summary, indent=2, default=str) + "\n")
+        summary["shutdown_acknowledged"] = delivered
         from tcawrist.viz.plots import plot_top_view_result
 
-        png = plot_top_view_result(res, out / f"{stem}_top_view.png",
-                                   title=f"rig: {trajectory}, {kind.value} at {rate:g} Hz "
-                                         f"({res.stop_reason})")
+        with Staged([js, png]) as st:
+            st.path(js).write_text(json.dumps(summary, indent=2, default=str) + "\n")
+            plot_top_view_result(res, st.path(png),
+                                 title=f"rig: {trajectory}, {kind.value} at {rate:g} Hz "
+                                       f"({res.stop_reason})")
         d = res.metrics.to_dict(degrees=True)
         tm = plant.timing()
         console.print(f"θ RMSE {d['theta_rmse_deg']:.3f}°, φ RMSE {d['phi_rmse_deg']:.3f}°, "
                       f"top view RMSE {d['topview_rmse_deg']:.3f}° (measured pose); period "
                       f"jitter p50 {1e3 * tm.p50_s:.2f} ms, p99 {1e3 * tm.p99_s:.2f} ms, "
                       f"{tm.deadline_misses} deadline misses")
-        console.print(f"wrote {out / (stem + '.csv')}, {js} and {png}")
+        console.print(f"wrote {log_path}, {js} and {png}")
+        if delivered:
+            end = "zero power and STOP were commanded and acknowledged by the device"
+        else:
+            end = ("zero power and STOP could not be delivered (no acknowledgement: the port "
+                   "is gone); the firmware's 500 ms command watchdog switches the outputs "
+                   "off without the host")
         if not res.completed:
-            console.print(f"[red]run ended early[/]: {res.stop_reason}; zero power and "
-                          f"STOP were commanded")
+            console.print(f"[red]run ended early[/]: {res.stop_reason}; {end}")
             code = EXIT_INTERRUPTED if res.stop_reason == "interrupted" else EXIT_FAULT
+        elif not delivered:
+            console.print(f"[yellow]warning[/]: {end}")
         raise typer.Exit(code)
 
     return rig

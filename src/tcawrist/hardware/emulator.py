@@ -24,6 +24,14 @@ and reappear on a new pty (with ``link_path``, a stable symlink like
 
 A JSON-lines trace (``trace_path``) records every host frame received and the duties
 applied after it, for tests to check what the device was last told.
+
+The device-side thermal limit of the firmware (``firmware/src/therm.[ch]``,
+``docs/hardware.md`` §5) is modelled by :class:`ThermalBound` with the same compiled-in
+worst cases (:data:`THERM`, the defaults of ``firmware/src/config.h``): per channel an
+upper bound of the TCA temperature from the applied duty, advanced every 10 ms; a channel
+whose bound reaches ``T_max - margin`` is held at zero with THERMAL_LIMIT latched, and
+released ``hyst`` below. The bound survives DTR and watchdog resets (not a power-on) and
+does not cool while the MCU is in reset.
 """
 
 from __future__ import annotations
@@ -51,7 +59,8 @@ from tcawrist.hardware.orientation import (
     quat_to_euler,
 )
 
-__all__ = ["EmulatorConfig", "FirmwareState", "Emulator", "EmulatorProcess", "serve"]
+__all__ = ["EmulatorConfig", "FirmwareState", "Emulator", "EmulatorProcess", "ThermalBound",
+           "THERM", "serve"]
 
 FIRMWARE_VERSION = (0, 1, 0)
 N_CHANNELS = 12
@@ -63,6 +72,79 @@ MAX_CATCH_UP_TICKS = 25
 #: RK4 substeps per 10 ms tick of the twin.
 RK4_SUBSTEPS = 5
 _LATCHED = 0xFFFF & ~int(proto.FaultFlag.IMU_STALE)
+#: PWM counter top of the firmware (phase-correct PWM, 8 kHz): duty -> OCR = d * TOP / 65535.
+PWM_TOP = 1000
+
+#: The firmware's compiled-in worst cases of the thermal bound (``firmware/src/config.h``:
+#: THERM_LAMBDA_MIN_UW_PER_K, THERM_C_MIN/MAX_MJ_PER_K, THERM_V_MAX_MV, THERM_R_MIN_MOHM,
+#: THERM_T_AMB_MAX_C, THERM_T_MAX_C, THERM_MARGIN_K, THERM_HYST_K, THERM_STEP_MS).
+THERM = {"lambda_min_W_per_K": 0.01645, "c_min_J_per_K": 0.290, "c_max_J_per_K": 1.100,
+         "v_max_V": 12.6, "r_min_ohm": 19.0, "t_amb_max_C": 35.0, "t_max_C": 150.0,
+         "margin_K": 10.0, "hyst_K": 20.0, "step_s": 0.010}
+
+
+class ThermalBound:
+    """The firmware's per-channel worst-case temperature bound (``therm.c``), in floats.
+
+    ``rise`` is the bound above the highest ambient (K). Each 10 ms step heats it toward
+    the steady rise of the step's peak duty with the lowest thermal mass, or cools it with
+    the highest, always with the lowest conductance, the highest voltage and the lowest
+    resistance (exact exponential step; the firmware's integer version errs hot by < 0.25 K).
+
+    Parameters
+    ----------
+    n
+        Channels.
+    constants
+        Worst cases (default :data:`THERM`).
+    """
+
+    def __init__(self, n: int, constants: dict[str, float] | None = None) -> None:
+        c = dict(THERM if constants is None else constants)
+        self.n = n
+        lam = c["lambda_min_W_per_K"]
+        self.ss_full_K = c["v_max_V"] ** 2 / c["r_min_ohm"] / lam
+        self.a_heat = 1.0 - math.exp(-lam * c["step_s"] / c["c_min_J_per_K"])
+        self.a_cool = 1.0 - math.exp(-lam * c["step_s"] / c["c_max_J_per_K"])
+        self.cut_K = c["t_max_C"] - c["margin_K"] - c["t_amb_max_C"]
+        self.rearm_K = self.cut_K - c["hyst_K"]
+        self.t_amb_max_C = c["t_amb_max_C"]
+        self.rise = [0.0] * n
+        self.held = 0
+
+    @staticmethod
+    def ocr(duty: int) -> int:
+        """The firmware's OCR of a duty (rounded as in ``apply()``)."""
+        return (int(duty) * PWM_TOP + 32767) // 65535
+
+    def step(self, peak_duty: list[int]) -> int:
+        """Advance one step with each channel's peak duty; returns the newly cut channels."""
+        cut = 0
+        for i in range(self.n):
+            ss = min(self.ocr(peak_duty[i]), PWM_TOP) / PWM_TOP * self.ss_full_K
+            r = self.rise[i]
+            r = r + (ss - r) * (self.a_heat if r < ss else self.a_cool)
+            self.rise[i] = r
+            bit = 1 << i
+            if r >= self.cut_K:
+                if not self.held & bit:
+                    cut |= bit
+                self.held |= bit
+            elif self.held & bit and r < self.rearm_K:
+                self.held &= ~bit
+        return cut
+
+    def temperature_C(self, ch: int) -> float:
+        """The bound of channel ``ch`` (°C)."""
+        return self.t_amb_max_C + self.rise[ch]
+
+    def cut_time_s(self, duty: int) -> float:
+        """Closed-form time from a cold bound to the cut at a constant duty (inf: never)."""
+        ss = min(self.ocr(duty), PWM_TOP) / PWM_TOP * self.ss_full_K
+        if ss <= self.cut_K:
+            return math.inf
+        tau = -THERM["step_s"] / math.log(1.0 - self.a_heat)
+        return -tau * math.log(1.0 - self.cut_K / ss)
 
 
 @dataclass(frozen=True)
@@ -192,6 +274,7 @@ class FirmwareState:
     def __post_init__(self) -> None:
         self.duties = [0] * self.n_channels
         self.caps = [self.hard_cap] * self.n_channels
+        self.peak = [0] * self.n_channels  # highest duty of the current thermal step
 
     def zero(self) -> None:
         """All outputs off, watchdog disarmed."""
@@ -233,6 +316,8 @@ class Emulator:
             quat_from_axis_angle((0, 0, 1), math.radians(config.base_heading_deg)),
             quat_from_axis_angle((1, 0, 0), math.radians(config.base_tilt_deg)))
         self.q_mount = quat_from_axis_angle((0, 0, 1), math.radians(config.mount_yaw_deg))
+        #: the device thermal bound (kept across resets except a power-on, like .noinit)
+        self.therm = ThermalBound(config.n_channels)
         self.fw = self._new_firmware(int(proto.ResetCause.POWER_ON))
         self.decoder = proto.Decoder()
         self.master: int | None = None
@@ -260,6 +345,10 @@ class Emulator:
             fw.faults |= int(proto.FaultFlag.HW_WATCHDOG_RESET)
         if reset_cause & proto.ResetCause.BROWN_OUT:
             fw.faults |= int(proto.FaultFlag.BROWNOUT_RESET)
+        if reset_cause & proto.ResetCause.POWER_ON:
+            self.therm = ThermalBound(self.cfg.n_channels)  # no valid saved bound
+        elif self.therm.held:
+            fw.faults |= int(proto.FaultFlag.THERMAL_LIMIT)  # a cut channel stays cut
         return fw
 
     def open(self) -> str:
@@ -421,7 +510,11 @@ class Emulator:
                     if want > fw.caps[i]:
                         want = fw.caps[i]
                         fw.faults |= int(proto.FaultFlag.DUTY_CAPPED)
+                    if self.therm.held & (1 << i) and want:
+                        want = 0  # thermally cut: zero until the bound has cooled
+                        fw.faults |= int(proto.FaultFlag.THERMAL_LIMIT)
                     fw.duties[i] = want
+                    fw.peak[i] = max(fw.peak[i], want)
                 fw.armed = True
                 fw.last_cmd_ms = now_ms
         elif isinstance(msg, proto.Heartbeat):
@@ -493,6 +586,17 @@ class Emulator:
             fw.zero()
             fw.faults |= int(proto.FaultFlag.WATCHDOG_TRIPPED)
             self._trace_event(event="watchdog", duties=list(fw.duties))
+        if self.booting_until is None:  # in reset the bound neither heats nor cools
+            cut = self.therm.step(fw.peak)
+            if cut:
+                fw.faults |= int(proto.FaultFlag.THERMAL_LIMIT)
+                for i in range(fw.n_channels):
+                    if cut & (1 << i):
+                        fw.duties[i] = 0
+                self._trace_event(event="thermal_cut", channels=[
+                    i for i in range(fw.n_channels) if cut & (1 << i)],
+                    duties=list(fw.duties))
+        fw.peak = list(fw.duties)
         u = np.array([fw.duties[ch] for ch in c.channels], float) / proto.DUTY_FULL_SCALE
         self.pose = self.plant.step(u * self.p_max)
         self.stats["ticks"] += 1

@@ -16,7 +16,17 @@ Used as a context manager, the link always commands zero power and sends STOP on
 
 Errors are :class:`RigError` subclasses whose messages name the problem and the fix:
 :class:`PortNotFoundError`, :class:`PortBusyError`, :class:`PortPermissionError`,
-:class:`HandshakeTimeoutError`, :class:`FirmwareMismatchError`, :class:`LinkLostError`.
+:class:`HandshakeTimeoutError`, :class:`FirmwareMismatchError`, :class:`LinkLostError`,
+:class:`DeviceThermalLimitError`.
+
+What the link can tell and reports honestly: a port that sends back the host's own
+frames (a loopback) is named as such in the handshake error; :attr:`RigLink.shutdown_acked`
+says whether the final STOP was acknowledged (delivered) or not; the device's
+THERMAL_LIMIT fault (its own thermal bound cut a channel) makes every later
+:meth:`RigLink.set_powers` asking for power raise :class:`DeviceThermalLimitError`
+(zero power is always sent); :meth:`RigLink.device_time_ratio` is the device clock's rate
+against the host's wall clock, from the telemetry time stamps (1 on a real board,
+``--speed`` on the emulator).
 
 Reconnection (:meth:`RigLink.reconnect`): after the port disappears, try to reopen the
 same path every 0.2 s for up to ``timeout_s`` and rerun the full handshake (the device
@@ -47,6 +57,7 @@ __all__ = [
     "HandshakeTimeoutError",
     "FirmwareMismatchError",
     "LinkLostError",
+    "DeviceThermalLimitError",
     "LinkConfig",
     "LinkStats",
     "RigLink",
@@ -56,6 +67,9 @@ __all__ = [
 ]
 
 HOST_BAUD = 250_000
+#: Message types only the host sends: received back, they are an echo.
+_HOST_TYPES = (proto.Hello, proto.Heartbeat, proto.Stop, proto.ClearFaults, proto.SetPowers,
+               proto.SetCaps)
 #: Channels the Mega firmware has (``firmware/src/config.h``).
 N_CHANNELS = 12
 
@@ -82,6 +96,10 @@ class HandshakeTimeoutError(RigError):
 
 class FirmwareMismatchError(RigError):
     """The device runs an incompatible firmware or protocol version."""
+
+
+class DeviceThermalLimitError(RigError):
+    """The firmware's device-side thermal limit cut a channel (fault THERMAL_LIMIT)."""
 
 
 class LinkLostError(RigError):
@@ -239,6 +257,8 @@ class LinkStats:
         Successful :meth:`RigLink.reconnect` calls.
     sent
         Frames written.
+    echoed
+        Host-to-device frames received back (a loopback or an echoing adapter).
     """
 
     telemetry: int = 0
@@ -248,6 +268,7 @@ class LinkStats:
     reboots: int = 0
     reconnects: int = 0
     sent: int = 0
+    echoed: int = 0
     nak_codes: dict[str, int] = field(default_factory=dict)
 
 
@@ -295,6 +316,10 @@ class RigLink:
         self._lost: str | None = None
         self._bytes_rx = 0
         self._rebooted = False
+        self._thermal_limit: str | None = None
+        self._clock: list[tuple[int, float]] = []  # (device ms, host s): first and last
+        #: Whether the last :meth:`shutdown` got its STOP acknowledged (None: not yet run).
+        self.shutdown_acked: bool | None = None
 
     # ------------------------------------------------------------------ state
     @property
@@ -316,6 +341,31 @@ class RigLink:
         """Latest TELEMETRY and its host receive time (``time.monotonic()``)."""
         with self._cond:
             return self._latest, self._latest_t
+
+    @property
+    def thermal_limit(self) -> str | None:
+        """Why the device's thermal limit is active (None if THERMAL_LIMIT was not seen)."""
+        with self._cond:
+            return self._thermal_limit
+
+    def device_time_ratio(self) -> tuple[float, float] | None:
+        """Device clock rate against the host's wall clock, from the telemetry time stamps.
+
+        Returns
+        -------
+        (ratio, span_s) or None
+            Device milliseconds per host millisecond between the first and the latest
+            telemetry since the handshake, and the host time span that covers; None
+            before two telemetry frames.
+        """
+        with self._cond:
+            if len(self._clock) < 2:
+                return None
+            (m0, t0), (m1, t1) = self._clock[0], self._clock[-1]
+        span = t1 - t0
+        if span <= 0:
+            return None
+        return ((m1 - m0) & 0xFFFFFFFF) / 1e3 / span, span
 
     def take_reboot_flag(self) -> bool:
         """True (once) if the device announced a reboot since the last call."""
@@ -366,6 +416,8 @@ class RigLink:
         self._latest, self._latest_t = None, -math.inf
         self._replies.clear()
         self._bytes_rx = 0
+        self._clock = []
+        self.stats.echoed = 0
         self._stop_reader.clear()
         self._reader = threading.Thread(target=self._read_loop, name="rig-link-reader",
                                         daemon=True)
@@ -403,6 +455,7 @@ class RigLink:
             except RigError:
                 acked = False
         self._close_port()
+        self.shutdown_acked = acked
         return acked
 
     def __enter__(self) -> RigLink:
@@ -442,12 +495,33 @@ class RigLink:
         with self._cond:
             self.stats.frames_rejected = self._decoder.frames_rejected
             for m in msgs:
+                if isinstance(m, _HOST_TYPES):  # our own frame came back: a loopback
+                    self.stats.echoed += 1
+                    continue
                 if self._dev_seq is not None:
                     self.stats.frames_lost += (m.seq - self._dev_seq - 1) & 0xFF
                 self._dev_seq = m.seq
                 if isinstance(m, proto.Telemetry):
                     self._latest, self._latest_t = m, now
                     self.stats.telemetry += 1
+                    if len(self._clock) < 2:
+                        self._clock.append((m.time_ms, now))
+                    else:
+                        self._clock[-1] = (m.time_ms, now)
+                    if m.faults & proto.FaultFlag.THERMAL_LIMIT and self._thermal_limit is None:
+                        held = [i for i, d in enumerate(m.duties) if d == 0
+                                and self.last_duties[i] > 0]
+                        self._thermal_limit = (
+                            "the device's thermal limit cut "
+                            + (f"channel(s) {', '.join(map(str, held))}" if held
+                               else "a channel")
+                            + " (fault THERMAL_LIMIT): its worst-case bound of a TCA's "
+                              "temperature reached T_max - margin, so the host's thermal "
+                              "estimate runs colder than the rig (check --model's "
+                              "conductance and thermal mass against an identified rig) or "
+                              "the guard was bypassed; let the TCAs cool before the next "
+                              "run (docs/hardware.md, Device thermal limit)")
+                        self.events.append((now, "device thermal limit (THERMAL_LIMIT)"))
                     continue
                 if isinstance(m, proto.HelloReply) and self.hello is not None:
                     self.stats.reboots += 1
@@ -544,8 +618,19 @@ class RigLink:
         return duty, duty / proto.DUTY_FULL_SCALE * pmax
 
     def set_powers(self, watts: Any) -> np.ndarray:
-        """Command the three TCA powers (W); returns what was commanded after the cap (W)."""
+        """Command the three TCA powers (W); returns what was commanded after the cap (W).
+
+        Raises
+        ------
+        DeviceThermalLimitError
+            Power was asked for after the device reported THERMAL_LIMIT (zero power is
+            sent first, and is always accepted).
+        """
         duty, cmd = self.watts_to_duties(watts)
+        why = self.thermal_limit
+        if why is not None and duty.any():
+            self.set_duties((0,) * N_CHANNELS)
+            raise DeviceThermalLimitError(f"rig port {self.port}: {why}")
         out = [0] * (max(self.config.channels) + 1)
         for ch, d in zip(self.config.channels, duty, strict=True):
             out[ch] = int(d)
@@ -562,8 +647,13 @@ class RigLink:
         return self._request(proto.Stop())
 
     def clear_faults(self) -> bool:
-        """Clear latched fault flags; True if ACKed."""
-        return self._request(proto.ClearFaults())
+        """Clear latched fault flags; True if ACKed (then THERMAL_LIMIT is forgotten too:
+        the device raises it again if a channel is still held)."""
+        ok = self._request(proto.ClearFaults())
+        if ok:
+            with self._cond:
+                self._thermal_limit = None
+        return ok
 
     # ------------------------------------------------------------------ handshake
     def _handshake(self) -> proto.HelloReply:
@@ -601,8 +691,15 @@ class RigLink:
                        f"({self._decoder.frames_rejected} rejected, last: "
                        f"{self._decoder.last_error}): wrong baud rate (the firmware uses "
                        f"{HOST_BAUD}) or not the tcawrist firmware")
-            else:
+            elif self.stats.echoed and self.stats.telemetry == 0:
+                why = (f"the port sent back our own {self.stats.echoed} frame(s) and "
+                       f"nothing else: a loopback (TX wired to RX, an echoing adapter or a "
+                       f"pty with no device behind it), not the tcawrist firmware")
+            elif self.stats.telemetry:
                 why = "the device sends telemetry but does not answer HELLO"
+            else:
+                why = ("the device sends valid frames but no HELLO_REPLY and no telemetry: "
+                       "check the firmware version")
             raise HandshakeTimeoutError(
                 f"rig port {self.port}: no HELLO_REPLY within {waited:.1f} s; {why}")
         # 3. check
