@@ -113,13 +113,14 @@ class ClosedLoopResult:
     ----------
     t : ndarray (n+1,)
         Time (s).
-    x : ndarray (n+1, 7)
+    x : ndarray (n+1, 7 n_modules)
         True polar state from ``plant.state`` (rad, rad/s, °C); NaN for a plant without
-        one (the rig).
+        one (the rig). For several modules: ``[theta_1, phi_1, ..., dtheta_1, dphi_1, ...,
+        T_1 ...]`` (:mod:`tcawrist.sim.arm_plant`), the wrist's layout for one.
     measurement : ndarray (n+1, 2 n_modules)
         Measured poses (rad).
-    reference : ndarray (n+1, 2)
-        Reference ``(theta, phi)`` (rad).
+    reference : ndarray (n+1, 2 n_modules)
+        Reference ``(theta, phi)`` (rad), ``[theta_1, phi_1, ..., theta_n, phi_n]``.
     u : ndarray (n+1, n_channels)
         Powers applied (W), after the guard and the plant's own limits.
     u_requested : ndarray (n+1, n_channels)
@@ -172,7 +173,8 @@ class ClosedLoopResult:
 
     @property
     def pose(self) -> np.ndarray:
-        """Achieved ``(theta, phi)`` (rad): true pose if known, else the measurement."""
+        """Achieved ``(theta, phi)`` (rad) of module 1: true pose if known, else the
+        measurement (:mod:`tcawrist.control.arm_metrics` for an arm)."""
         return self.x[:, :2] if self.has_true_state else self.measurement[:, :2]
 
     @property
@@ -204,21 +206,29 @@ class ClosedLoopResult:
         """All log columns in file units (degrees, W, °C, s); see :func:`log_columns`."""
         n_mod = self.measurement.shape[1] // 2
         n_ch = self.u.shape[1]
-        names = log_columns(n_mod, n_ch, self.has_true_state, tuple(self.plant_columns))
+        names = _log_names(n_mod, n_ch, self.has_true_state, tuple(self.plant_columns))
         cols: dict[str, np.ndarray] = {"t_s": self.t}
         if self.has_true_state:
-            cols["theta_deg"] = self.x[:, 0] * _RAD2DEG
-            cols["phi_deg"] = self.x[:, 1] * _RAD2DEG
-            cols["dtheta_deg_s"] = self.x[:, 2] * _RAD2DEG
-            cols["dphi_deg_s"] = self.x[:, 3] * _RAD2DEG
+            if n_mod == 1:
+                cols["theta_deg"] = self.x[:, 0] * _RAD2DEG
+                cols["phi_deg"] = self.x[:, 1] * _RAD2DEG
+                cols["dtheta_deg_s"] = self.x[:, 2] * _RAD2DEG
+                cols["dphi_deg_s"] = self.x[:, 3] * _RAD2DEG
+            for m in range(n_mod if n_mod > 1 else 0):
+                cols[f"theta{m + 1}_deg"] = self.x[:, 2 * m] * _RAD2DEG
+                cols[f"phi{m + 1}_deg"] = self.x[:, 2 * m + 1] * _RAD2DEG
+                cols[f"dtheta{m + 1}_deg_s"] = self.x[:, 2 * n_mod + 2 * m] * _RAD2DEG
+                cols[f"dphi{m + 1}_deg_s"] = self.x[:, 2 * n_mod + 2 * m + 1] * _RAD2DEG
             for i in range(n_ch):
-                cols[f"T{i + 1}_C"] = self.x[:, 4 + i]
+                cols[f"T{i + 1}_C"] = self.x[:, 4 * n_mod + i]
         for m in range(n_mod):
             sfx = "" if n_mod == 1 else str(m + 1)
             cols[f"meas_theta{sfx}_deg"] = self.measurement[:, 2 * m] * _RAD2DEG
             cols[f"meas_phi{sfx}_deg"] = self.measurement[:, 2 * m + 1] * _RAD2DEG
-        cols["ref_theta_deg"] = self.reference[:, 0] * _RAD2DEG
-        cols["ref_phi_deg"] = self.reference[:, 1] * _RAD2DEG
+        for m in range(n_mod):
+            sfx = "" if n_mod == 1 else str(m + 1)
+            cols[f"ref_theta{sfx}_deg"] = self.reference[:, 2 * m] * _RAD2DEG
+            cols[f"ref_phi{sfx}_deg"] = self.reference[:, 2 * m + 1] * _RAD2DEG
         for i in range(n_ch):
             cols[f"P{i + 1}_W"] = self.u[:, i]
         for i in range(n_ch):
@@ -252,7 +262,8 @@ class ClosedLoopResult:
         t0 = float(self.meta.get("metrics_from_s", 0.0))
         m = self.metrics_from(t0 if self.t[-1] >= t0 else 0.0).to_dict(degrees=True)
         periods = max(len(self.t) - 1, 1)
-        temps = self.x[:, 4:4 + self.u.shape[1]]
+        n_mod = self.measurement.shape[1] // 2
+        temps = self.x[:, 4 * n_mod:4 * n_mod + self.u.shape[1]]
         return {
             "metrics": m,
             "metrics_from_s": t0,
@@ -275,6 +286,30 @@ class ClosedLoopResult:
             "meta": {k: (v if isinstance(v, int | float | str | bool) or v is None
                          else str(v)) for k, v in self.meta.items()},
         }
+
+
+def _log_names(n_mod: int, n_ch: int, true_state: bool, extra: tuple[str, ...]
+               ) -> tuple[str, ...]:
+    """:func:`log_columns`, with per-module true-state and reference columns for n > 1."""
+    names = log_columns(n_mod, n_ch, true_state, extra)
+    if n_mod == 1:
+        return names
+    per = {"theta_deg": [f"{q}{m + 1}_deg" for m in range(n_mod) for q in ("theta", "phi")],
+           "dtheta_deg_s": [f"d{q}{m + 1}_deg_s" for m in range(n_mod)
+                            for q in ("theta", "phi")],
+           "ref_theta_deg": [f"ref_{q}{m + 1}_deg" for m in range(n_mod)
+                             for q in ("theta", "phi")],
+           "phi_deg": [], "dphi_deg_s": [], "ref_phi_deg": []}
+    return tuple(c for name in names for c in per.get(name, [name]))
+
+
+def _module_refs(v: Any, shape: tuple[int, ...]) -> np.ndarray:
+    """Reference angles as ``shape``: (rows,) for one module, (rows, n) for several (a
+    one-module reference, shape (rows,), drives every module alike)."""
+    a = np.asarray(v, float)
+    if len(shape) == 1 or a.ndim == len(shape):
+        return a.reshape(shape)
+    return np.broadcast_to(a.reshape(-1, 1), shape)
 
 
 def _describe(owner: Any) -> str | None:
@@ -327,7 +362,10 @@ def run_closed_loop(controller: Controller, plant: Plant, reference: Any, durati
     plant
         A plant of :mod:`tcawrist.interfaces`.
     reference
-        The trajectory (``at(t) -> (theta, phi)``).
+        The trajectory (``at(t) -> (theta, phi)``): for ``n`` modules each of shape
+        ``(len(t), n)`` (``(n,)`` for a scalar ``t``), and the controller's
+        :class:`~tcawrist.control.base.Reference` then holds ``theta``, ``phi`` of shape
+        ``(n,)`` and a ``preview`` of shape ``(p, n, 2)``.
     duration
         Run length (s), rounded to whole periods of ``plant.spec.dt``.
     guard
@@ -401,8 +439,9 @@ def run_closed_loop(controller: Controller, plant: Plant, reference: Any, durati
 
     rows = n + 1
     T_all = dt * np.arange(rows)
-    ref_th, ref_ph = (np.asarray(v, float) for v in reference.at(T_all))
-    X = np.full((rows, 7), np.nan)
+    ref_shape = (rows,) if n_mod == 1 else (rows, n_mod)
+    ref_th, ref_ph = (_module_refs(v, ref_shape) for v in reference.at(T_all))
+    X = np.full((rows, 7 * n_mod), np.nan)
     M = np.full((rows, 2 * n_mod), np.nan)
     U, Ureq, Test = np.zeros((rows, n_ch)), np.zeros((rows, n_ch)), np.zeros((rows, n_ch))
     solve, call = np.zeros(rows), np.zeros(rows)
@@ -415,11 +454,17 @@ def run_closed_loop(controller: Controller, plant: Plant, reference: Any, durati
     k = 0  # rows written
     zero = np.zeros(n_ch)
 
-    R = np.zeros((rows, 2))
+    R = np.zeros((rows, 2 * n_mod))
 
     def record(kk: int, idx: int, meas: np.ndarray) -> None:
         times[kk] = idx * dt
-        if idx < rows:
+        if n_mod > 1:
+            if idx < rows:
+                R[kk, 0::2], R[kk, 1::2] = ref_th[idx], ref_ph[idx]
+            else:
+                rt, rp = reference.at(np.asarray(idx * dt))
+                R[kk, 0::2], R[kk, 1::2] = (_module_refs(v, (1, n_mod))[0] for v in (rt, rp))
+        elif idx < rows:
             R[kk] = ref_th[idx], ref_ph[idx]
         else:
             rt, rp = reference.at(np.asarray(idx * dt))
@@ -461,10 +506,18 @@ def run_closed_loop(controller: Controller, plant: Plant, reference: Any, durati
                     block_start, block_end = idx, min(idx + _PREVIEW_BLOCK, n)
                     ids = np.arange(block_start, block_end)
                     pth, pph = reference.at(((ids * dt)[:, None] + preview_times).ravel())
-                    block = np.stack([np.asarray(pth, float), np.asarray(pph, float)],
-                                     axis=-1).reshape(ids.size, n_prev, 2)
+                    if n_mod == 1:
+                        block = np.stack([np.asarray(pth, float), np.asarray(pph, float)],
+                                         axis=-1).reshape(ids.size, n_prev, 2)
+                    else:
+                        ps = (ids.size * n_prev, n_mod)
+                        block = np.stack([_module_refs(pth, ps), _module_refs(pph, ps)],
+                                         axis=-1).reshape(ids.size, n_prev, n_mod, 2)
                 preview = block[idx - block_start].copy()
-            ref = Reference(float(ref_th[idx]), float(ref_ph[idx]), preview)
+            if n_mod == 1:
+                ref = Reference(float(ref_th[idx]), float(ref_ph[idx]), preview)
+            else:
+                ref = Reference(ref_th[idx].copy(), ref_ph[idx].copy(), preview)
             c0 = time.perf_counter()
             try:
                 rec: StepRecord = controller(t, meas, ref)
@@ -540,24 +593,35 @@ def run_closed_loop(controller: Controller, plant: Plant, reference: Any, durati
     return res
 
 
-def _row(k: int, X: np.ndarray, M: np.ndarray, rth: float, rph: float, U: np.ndarray,
+def _row(k: int, X: np.ndarray, M: np.ndarray, rth: Any, rph: Any, U: np.ndarray,
          Ureq: np.ndarray, Test: np.ndarray, stat: Status, solve: float, call: float,
          extra: dict[str, np.ndarray], t: float, has_state: bool, n_mod: int
          ) -> dict[str, float]:
-    """One log row (file units) of period ``k``."""
+    """One log row (file units) of period ``k`` (``rth``, ``rph``: (n,) for n > 1)."""
     row: dict[str, float] = {"t_s": t}
     if has_state:
         x = X[k]
-        row.update({"theta_deg": x[0] * _RAD2DEG, "phi_deg": x[1] * _RAD2DEG,
-                    "dtheta_deg_s": x[2] * _RAD2DEG, "dphi_deg_s": x[3] * _RAD2DEG})
+        if n_mod == 1:
+            row.update({"theta_deg": x[0] * _RAD2DEG, "phi_deg": x[1] * _RAD2DEG,
+                        "dtheta_deg_s": x[2] * _RAD2DEG, "dphi_deg_s": x[3] * _RAD2DEG})
+        for m in range(n_mod if n_mod > 1 else 0):
+            row[f"theta{m + 1}_deg"] = x[2 * m] * _RAD2DEG
+            row[f"phi{m + 1}_deg"] = x[2 * m + 1] * _RAD2DEG
+            row[f"dtheta{m + 1}_deg_s"] = x[2 * n_mod + 2 * m] * _RAD2DEG
+            row[f"dphi{m + 1}_deg_s"] = x[2 * n_mod + 2 * m + 1] * _RAD2DEG
         for i in range(U.shape[1]):
-            row[f"T{i + 1}_C"] = x[4 + i]
+            row[f"T{i + 1}_C"] = x[4 * n_mod + i]
     for m in range(n_mod):
         sfx = "" if n_mod == 1 else str(m + 1)
         row[f"meas_theta{sfx}_deg"] = M[k, 2 * m] * _RAD2DEG
         row[f"meas_phi{sfx}_deg"] = M[k, 2 * m + 1] * _RAD2DEG
-    row["ref_theta_deg"] = rth * _RAD2DEG
-    row["ref_phi_deg"] = rph * _RAD2DEG
+    if n_mod == 1:
+        row["ref_theta_deg"] = rth * _RAD2DEG
+        row["ref_phi_deg"] = rph * _RAD2DEG
+    else:
+        for m in range(n_mod):
+            row[f"ref_theta{m + 1}_deg"] = float(rth[m]) * _RAD2DEG
+            row[f"ref_phi{m + 1}_deg"] = float(rph[m]) * _RAD2DEG
     for i in range(U.shape[1]):
         row[f"P{i + 1}_W"] = U[k, i]
     for i in range(U.shape[1]):
