@@ -11,9 +11,11 @@ libraries loaded, one warm-up case, then ``--repeat`` cases); the two alternate 
 
 Printed:
 
-* seconds per case: ``Scenario.run()`` wall time (set-up + loop), the loop alone
+* seconds per case: ``Scenario.run()`` wall time (set-up + loop; median and best), the loop alone
   (``run_closed_loop``), the per-case set-up (models, controller, plant, rest state) and
   its share, the real-time factor (60 s / loop), and the ratio before/after;
+* the plant and the loop alone per period: the same run with a controller that costs
+  nothing (a constant request);
 * a breakdown per period (µs, exclusive times of an instrumented run): the plant's
   integration, its polar state, the IMU model, the rest of ``apply``/``advance``, the
   guard, reference sampling, the controller (with its ``applied`` hook) and the loop's own
@@ -74,14 +76,38 @@ loop_mod.run_closed_loop = timed_loop
 out = {}
 for kind in controllers:
     sc = case(kind)
+    t = time.perf_counter()
     sc.run()  # warm-up: a worker that has run a case before
+    first = time.perf_counter() - t
     wall, loop = [], []
     for _ in range(repeat):
         t = time.perf_counter()
         sc.run()
         wall.append(time.perf_counter() - t)
         loop.append(loop_time[0])
-    out[kind] = {"wall": wall, "loop": loop}
+    out[kind] = {"wall": wall, "loop": loop, "first": first}
+
+# the plant and the loop alone: a controller that costs nothing (a constant request)
+import numpy as np
+from tcawrist.control.base import StepRecord
+
+class Constant:
+    dt = 0.1
+    def __init__(self):
+        self.rec = StepRecord(u=np.array([2.0, 1.0, 0.5]))
+    def reset(self):
+        pass
+    def __call__(self, t, measurement, reference):
+        return self.rec
+
+sc = case("pid-paper")
+_, plant, ref, x0 = sc.build()
+null = []
+for _ in range(repeat + 1):
+    t = time.perf_counter()
+    res = _run(Constant(), plant, ref, sc.run_duration_s, x0=x0)
+    null.append((time.perf_counter() - t) / (len(res.t) - 1))
+out["constant"] = {"per_period": null[1:]}
 
 if instrument:
     # exclusive times: each wrapper charges its callees' time to them, not to itself
@@ -180,13 +206,17 @@ def main() -> None:
     t0 = time.perf_counter()
     samples: dict[str, dict[str, dict[str, list[float]]]] = {"before": {}, "after": {}}
     breakdown: dict[str, dict] = {"before": {}, "after": {}}
+    per_period: dict[str, list[float]] = {"before": [], "after": []}
     with tempfile.TemporaryDirectory() as tmp:
         trees = {"before": baseline_tree(args.baseline, Path(tmp)), "after": ROOT / "src"}
         for r in range(args.rounds):
             for variant, src in trees.items():
                 res = worker(src, ctrls, args.repeat, instrument=(r == args.rounds - 1))
+                per_period[variant] += res.pop("constant")["per_period"]
                 for kind, d in res.items():
-                    s = samples[variant].setdefault(kind, {"wall": [], "loop": []})
+                    s = samples[variant].setdefault(kind, {"wall": [], "loop": [],
+                                                           "first": []})
+                    s["first"].append(d["first"])
                     s["wall"] += d["wall"]
                     s["loop"] += d["loop"]
                     if "breakdown_us" in d:
@@ -195,17 +225,26 @@ def main() -> None:
     n = args.rounds * args.repeat
     print(f"60 s circle (20°), twin of 'calibrated', RK4 x20 at 0.1 s, inside a warm worker; "
           f"median of {n} cases; before = loop files at {args.baseline}")
-    print(f"{'controller':<11} {'':<7} {'case s':>7} {'loop s':>7} {'set-up s':>8} "
-          f"{'set-up %':>8} {'x real time':>11} {'before/after':>12}")
+    print(f"{'controller':<11} {'':<7} {'case s':>7} {'best s':>7} {'loop s':>7} "
+          f"{'set-up s':>8} {'set-up %':>8} {'x real time':>11} {'before/after':>12} "
+          f"{'1st case s':>10}")
     for kind in ctrls:
         ref_wall = med(samples["before"][kind]["wall"])
         for variant in ("before", "after"):
             s = samples[variant][kind]
             wall, loop = med(s["wall"]), med(s["loop"])
             setup = med([w - lp for w, lp in zip(s["wall"], s["loop"], strict=True)])
-            ratio = f"{ref_wall / wall:12.2f}" if variant == "after" else ""
-            print(f"{kind:<11} {variant:<7} {wall:7.3f} {loop:7.3f} {setup:8.4f} "
-                  f"{100 * setup / wall:7.1f}% {60.0 / loop:11.0f} {ratio}")
+            ratio = f"{ref_wall / wall:12.2f}" if variant == "after" else f"{'':12}"
+            print(f"{kind:<11} {variant:<7} {wall:7.3f} {min(s['wall']):7.3f} {loop:7.3f} "
+                  f"{setup:8.4f} {100 * setup / wall:7.1f}% {60.0 / loop:11.0f} {ratio} "
+                  f"{med(s['first']):10.3f}")
+    print("(1st case: the first case of its kind in a worker process, after the imports: "
+          "controller set-up and first calls)")
+    pb, pa = (1e6 * med(per_period[v]) for v in ("before", "after"))
+    bb, ba = (1e6 * min(per_period[v]) for v in ("before", "after"))
+    print(f"\nplant + loop per period, constant-power controller (no instrumentation): "
+          f"before {pb:.1f} µs (best {bb:.1f}), after {pa:.1f} µs (best {ba:.1f}), "
+          f"ratio {pb / pa:.2f}")
     print("\nper period (µs, exclusive, one instrumented case each; wrappers add ~0.5 µs "
           "per call)")
     head = "".join(f" {k[:10]:>10} {'':>6}" for k in ctrls)
