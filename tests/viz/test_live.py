@@ -156,3 +156,10 @@ def test_bad_inputs_are_refused(tmp_path):
         read_columns(bad)
     with pytest.raises(ValueError, match="needs"):
         LiveView().add({"t_s": 0.0})
+
+
+def test_the_window_observer_needs_a_display():
+    from tcawrist.viz.live import LiveWindow
+
+    with pytest.raises(RuntimeError, match="no display"):
+        LiveWindow()

@@ -18,7 +18,8 @@ The figure is a :class:`matplotlib.figure.Figure` on an Agg canvas (offscreen fr
 (default: when a display exists), where it lives in a window of pyplot's interactive
 backend — the only place of the package that touches pyplot, because a GUI event loop
 needs it. The window is redrawn at most ``fps`` times per wall-clock second, so a fast
-simulation is not slowed by drawing.
+simulation is not slowed by drawing. On a rig, where a redraw must never delay a period,
+:class:`LiveWindow` draws in a process of its own and the loop only queues rows.
 
 The **recording** is the rows themselves, written with
 :func:`tcawrist.sim.result.write_columns` as CSV or Parquet (the log schema, so a log of
@@ -44,8 +45,8 @@ import numpy as np
 from tcawrist.sim.result import LogError, write_columns
 from tcawrist.viz.wrist3d import TCA_COLORS
 
-__all__ = ["LiveView", "replay", "read_columns", "display_available", "REFERENCE_COLOR",
-           "ACHIEVED_COLOR", "FIGURE_SIZE_IN", "FIGURE_DPI"]
+__all__ = ["LiveView", "LiveWindow", "replay", "read_columns", "display_available",
+           "REFERENCE_COLOR", "ACHIEVED_COLOR", "FIGURE_SIZE_IN", "FIGURE_DPI"]
 
 #: Colour of the reference curves.
 REFERENCE_COLOR = "#000000"
@@ -370,6 +371,88 @@ class LiveView:
         for i in range(n):
             view.add({k: v[i] for k, v in arrays.items()})
         return view
+
+
+def _window_main(queue: Any, t_max_C: float | None, title: str, fps: float) -> None:
+    """The window process of :class:`LiveWindow`: draw the rows that arrive, at ``fps``."""
+    import queue as queue_mod
+
+    import matplotlib.pyplot as plt
+
+    view = LiveView(window=True, t_max_C=t_max_C, title=title, fps=fps)
+    done = False
+    while not done and plt.fignum_exists(view.figure.number):
+        try:
+            item = queue.get(timeout=1.0 / fps)
+        except queue_mod.Empty:
+            view.figure.canvas.flush_events()
+            continue
+        while True:
+            if item is None:
+                done = True
+                break
+            view.add(item)
+            try:
+                item = queue.get_nowait()
+            except queue_mod.Empty:
+                break
+        view._redraw_window()  # noqa: SLF001 - its own view
+    if plt.fignum_exists(view.figure.number):
+        plt.show()  # the finished run stays on screen until the window is closed
+
+
+class LiveWindow:
+    """Loop observer that draws the live view in a window of its own process.
+
+    The loop only queues each row (microseconds), so drawing never delays a real-time
+    period on the rig; rows beyond ``max_queue`` waiting rows are dropped from the window
+    (never from the recording). The window stays open after the run until it is closed.
+
+    Parameters
+    ----------
+    recording
+        Where the rows are saved (``.csv`` or ``.parquet``), or ``None``.
+    t_max_C, title, fps
+        As for :class:`LiveView`.
+    max_queue
+        Rows that may wait for the window process.
+    """
+
+    def __init__(self, recording: str | Path | None = None, *, t_max_C: float | None = None,
+                 title: str = "", fps: float = 5.0, max_queue: int = 10_000) -> None:
+        import multiprocessing as mp
+
+        if not display_available():
+            raise RuntimeError("LiveWindow: no display (set DISPLAY, or record the run and "
+                               "replay it with tcawrist show --log LOG --replay --gif R.gif)")
+        ctx = mp.get_context("spawn")
+        self._queue = ctx.Queue(maxsize=max_queue)
+        self._proc = ctx.Process(target=_window_main, args=(self._queue, t_max_C, title, fps),
+                                 name="tcawrist-live-view")
+        self._proc.start()
+        self._recorder = None if recording is None else LiveView(recording, window=False)
+        self.dropped = 0
+
+    def on_period(self, row: Mapping[str, float]) -> None:
+        """Loop hook: queue the row for the window (drop it if the window lags far behind)."""
+        import queue as queue_mod
+
+        if self._recorder is not None:
+            self._recorder.on_period(row)
+        try:
+            self._queue.put_nowait(dict(row))
+        except queue_mod.Full:
+            self.dropped += 1
+
+    def on_end(self, result: Any = None) -> None:
+        """Loop hook: the final row, the end marker for the window, the recording."""
+        if result is not None and hasattr(result, "columns"):
+            cols = result.columns()
+            if len(cols.get("t_s", ())):
+                self._queue.put({k: float(v[-1]) for k, v in cols.items()})
+        self._queue.put(None)
+        if self._recorder is not None:
+            self._recorder.on_end(result)
 
 
 def replay(path: str | Path, *, gif: str | Path | None = None, out: str | Path | None = None,
