@@ -45,7 +45,7 @@ ID_LENGTH = 16
 #: Inputs that are part of every case, in column order.
 _SCALARS = ("model", "plant", "twin", "controller", "trajectory", "load_kg", "tcas_per_side",
             "ambient_C", "wind_factor", "imu_noise_deg", "lead_in_s", "cycles", "duration_s",
-            "seed", "dt_s", "method", "start")
+            "seed", "dt_s", "method", "start", "guard_model_error")
 
 
 @dataclass(frozen=True)
