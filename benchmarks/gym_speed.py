@@ -8,7 +8,8 @@ end, resets included):
 * one environment, unwrapped and through ``gymnasium.make`` (order and passive checks),
   with the thermal guard on (default) and off;
 * ``gymnasium.make_vec`` ``sync`` (all sub-environments in this process: one core) and
-  ``async`` (one process per sub-environment): total steps/s and steps/s per core used.
+  ``async`` (one process per sub-environment, as many as cores): total steps/s and
+  steps/s per core used.
 
 Run: ``python benchmarks/gym_speed.py`` (``--steps 5000`` for a quick look, ``--envs 4``).
 Every process runs one BLAS thread. The target of issue 15 is 5 000 steps/s per core.
@@ -101,9 +102,8 @@ def main() -> None:
     rows.append(("gymnasium.make, guard on", bench_single(args.steps, True, True), 1))
     rows.append((f"make_vec sync x{args.envs}", bench_vector(args.steps, args.envs, "sync"),
                  1))
-    used = min(args.envs, cores or 1)
-    rows.append((f"make_vec async x{args.envs}",
-                 bench_vector(args.steps, args.envs, "async"), used))
+    used = min(args.envs, cores or 1)  # one process per core: more only time-share
+    rows.append((f"make_vec async x{used}", bench_vector(args.steps, used, "async"), used))
     print(f"tcawrist/Wrist-v0, a step = 0.1 s of plant time; {args.steps} steps each; "
           f"{cores} cores available")
     print(f"{'what':<40} {'steps/s':>9} {'cores':>6} {'steps/s/core':>13} {'us/step':>8}")
