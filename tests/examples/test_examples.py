@@ -22,7 +22,7 @@ HAVE_NBCLIENT = all(importlib.util.find_spec(m) is not None
 #: Examples that need Gymnasium.
 NEEDS_GYM = {"rl_wrist.py"}
 #: Examples longer than the default suite's budget, run with -m slow.
-SLOW = {"robustness_study.py", "compare_controllers.py"}
+SLOW = {"robustness_study.py", "compare_controllers.py", "fit_your_rig.py"}
 
 
 def _params() -> list:
