@@ -12,7 +12,14 @@ import pytest
 import serial
 
 from tcawrist.hardware import protocol as proto
-from tcawrist.hardware.emulator import EmulatorConfig, EmulatorProcess
+from tcawrist.hardware.emulator import (
+    THERM,
+    TWIN_THERM,
+    EmulatorConfig,
+    EmulatorProcess,
+    ThermalBound,
+    therm_args,
+)
 from tcawrist.hardware.link import RigLink
 from tcawrist.hardware.orientation import Calibration, quat_from_axis_angle, quat_mul
 
@@ -157,7 +164,9 @@ def test_twin_behind_the_protocol_matches_the_simulation() -> None:
     from tcawrist.params import load
     from tcawrist.sim import SimulatedPlant
 
-    with EmulatorProcess("--speed", "10") as emu, RigLink(emu.path) as link:
+    # a firmware built for the twin (the default worst cases cut 5 W after 6.2 s)
+    with EmulatorProcess("--speed", "10", *therm_args(TWIN_THERM)) as emu, \
+            RigLink(emu.path) as link:
         link.set_powers([5.0, 0.0, 0.0])
         t_end = time.monotonic() + 2.0
         while (tel0 := link.latest()[0]).duties[0] == 0 and time.monotonic() < t_end:
@@ -218,3 +227,75 @@ def test_config_rejects_bad_values() -> None:
         EmulatorConfig(drop_fraction=1.5)
     with pytest.raises(ValueError, match="channels"):
         EmulatorConfig(channels=(0, 0, 1))
+
+
+def _config_h() -> dict[str, float]:
+    """The THERM_* defaults of firmware/src/config.h."""
+    import re
+
+    text = (Path(__file__).resolve().parents[2] / "firmware" / "src" / "config.h").read_text()
+    return {m.group(1): float(m.group(2))
+            for m in re.finditer(r"#define (THERM_\w+) (\d+)u?\b", text)}
+
+
+def test_thermal_bound_uses_the_firmware_worst_cases() -> None:
+    h = _config_h()
+    assert THERM["lambda_min_W_per_K"] == h["THERM_LAMBDA_MIN_UW_PER_K"] * 1e-6
+    assert THERM["c_min_J_per_K"] == h["THERM_C_MIN_MJ_PER_K"] * 1e-3
+    assert THERM["c_max_J_per_K"] == h["THERM_C_MAX_MJ_PER_K"] * 1e-3
+    assert THERM["v_max_V"] == h["THERM_V_MAX_MV"] * 1e-3
+    assert THERM["r_min_ohm"] == h["THERM_R_MIN_MOHM"] * 1e-3
+    for key, name in (("t_amb_max_C", "T_AMB_MAX_C"), ("t_max_C", "T_MAX_C"),
+                      ("margin_K", "MARGIN_K"), ("hyst_K", "HYST_K")):
+        assert THERM[key] == h[f"THERM_{name}"], key
+    assert THERM["step_s"] == h["THERM_STEP_MS"] * 1e-3
+    # full duty (the 80 % cap, OCR 800): cut after 5.27 s (docs/hardware.md), stepped
+    b = ThermalBound(12)
+    assert b.cut_time_s(52428) == pytest.approx(5.27, abs=0.005)
+    steps = 0
+    while not b.step([52428] + [0] * 11):
+        steps += 1
+    assert (steps + 1) * 0.01 == pytest.approx(b.cut_time_s(52428), abs=0.011)
+    assert b.held == 1 and b.temperature_C(0) >= 140.0
+    # below 21 % duty the bound never reaches the cut; released 20 K below it
+    assert math.isinf(b.cut_time_s(int(0.2 * 65535)))
+    while b.held:
+        b.step([0] * 12)
+    assert b.temperature_C(0) < 120.0
+    with pytest.raises(ValueError, match="unknown key"):
+        EmulatorConfig(therm=(("lambda", 1.0),))
+
+
+def test_device_thermal_limit_cuts_at_full_duty_and_survives_a_dtr_reset() -> None:
+    """The host heartbeats with 80 % on channel 0: the emulated firmware cuts it after
+    5.27 s of device time (THERMAL_LIMIT), refuses power for it, and keeps the cut across
+    the DTR reset of the next open."""
+    with EmulatorProcess("--speed", "4") as emu:
+        raw = Raw(emu.path)
+        raw.hello()
+        raw.send(proto.SetPowers(duties=(52428,)))
+        on = raw.until(lambda m: tel(m) and m.duties[0] == 52428)
+        end = time.monotonic() + 5.0
+        cut = None
+        while cut is None and time.monotonic() < end:
+            raw.send(proto.Heartbeat())
+            for m in raw.pump(0.02):
+                if tel(m) and m.faults & proto.FaultFlag.THERMAL_LIMIT:
+                    cut = m
+                    break
+        assert cut is not None, "no THERMAL_LIMIT"
+        assert cut.duties[0] == 0
+        assert not cut.faults & proto.FaultFlag.WATCHDOG_TRIPPED
+        assert (cut.time_ms - on.time_ms) / 1e3 == pytest.approx(5.27, abs=0.05)
+        raw.send(proto.ClearFaults())
+        raw.until(lambda m: isinstance(m, proto.Ack))
+        raw.send(proto.SetPowers(duties=(30000, 1000)))
+        again = raw.until(lambda m: tel(m) and m.duties[1] == 1000)
+        assert again.duties[0] == 0 and again.faults & proto.FaultFlag.THERMAL_LIMIT
+        raw.ser.close()
+        time.sleep(0.1)
+        raw = Raw(emu.path)  # DTR reset: the bound is kept (.noinit), so is the cut
+        raw.hello()
+        after = raw.until(tel)
+        assert after.faults & proto.FaultFlag.THERMAL_LIMIT
+        raw.ser.close()

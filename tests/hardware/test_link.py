@@ -226,3 +226,37 @@ def test_n100_reader_errors() -> None:
     with EmulatorProcess("--silent") as emu:  # a port that sends no FDILink frames
         with pytest.raises(HandshakeTimeoutError, match="no valid N100 AHRS frame"):
             N100Reader(emu.path).open(first_frame_timeout_s=0.3)
+
+
+def test_a_loopback_port_is_named_as_such() -> None:
+    """A port that sends back what it gets (TX wired to RX) is not 'a device that sends
+    telemetry': the handshake error says loopback."""
+    import os
+    import threading
+
+    from tcawrist.hardware.link import HandshakeTimeoutError, LinkConfig
+
+    master, slave = os.openpty()
+    path = os.ttyname(slave)
+    stop = threading.Event()
+
+    def echo() -> None:
+        while not stop.is_set():
+            try:
+                data = os.read(master, 4096)
+            except OSError:
+                time.sleep(0.01)
+                continue
+            os.write(master, data)
+
+    th = threading.Thread(target=echo, daemon=True)
+    th.start()
+    try:
+        cfg = LinkConfig(boot_wait_s=0.1, hello_timeout_s=0.5, exclusive=False)
+        with pytest.raises(HandshakeTimeoutError, match="loopback") as exc:
+            RigLink(path, cfg).open()
+        assert "sends telemetry" not in str(exc.value)
+    finally:
+        stop.set()
+        os.close(slave)
+        os.close(master)

@@ -20,7 +20,7 @@ import pytest
 
 from tcawrist.control.loop import run_closed_loop
 from tcawrist.control.references import make_reference
-from tcawrist.hardware.emulator import EmulatorProcess
+from tcawrist.hardware.emulator import TWIN_THERM, EmulatorProcess, therm_args
 from tcawrist.hardware.link import RigLink
 from tcawrist.hardware.orientation import Calibration
 from tcawrist.hardware.rig import RigPlant, TimingStats, timing_stats
@@ -36,6 +36,9 @@ STALE_S = 0.5
 DT = 0.1
 CAP_W = 0.8 * 7.2
 MARGIN_DEG = 0.1
+#: The emulated firmware built with the twin's worst cases: the runs compared with a
+#: simulation of the twin (which has no device thermal limit) are not cut.
+TWIN = therm_args(TWIN_THERM)
 
 
 @dataclass
@@ -115,7 +118,7 @@ def rig_run(tmp_path: Path, duration: float, *emu_args: str, reconnect_s: float 
             stale_s: float = STALE_S) -> tuple[RigOutcome, Path, Path]:
     tr = tmp_path / "trace.jsonl"
     log_path = tmp_path / "run.csv"
-    with EmulatorProcess("--speed", str(SPEED), "--trace", tr, *emu_args) as emu:
+    with EmulatorProcess("--speed", str(SPEED), "--trace", tr, *TWIN, *emu_args) as emu:
         with RigLink(port or emu.path) as link:
             plant = RigPlant(link, Calibration(), DT, time_scale=SPEED, reconnect_s=reconnect_s,
                              stale_s=stale_s)
@@ -409,7 +412,7 @@ def test_nmpc_over_the_link_matches_the_simulation(tmp_path: Path) -> None:
     plant = SimulatedPlant(WristModel(load("twin")), dt=DT, method="rk4", max_power_W=CAP_W)
     sim = run_closed_loop(make(), plant, ref, 15.0).metrics.to_dict(degrees=True)
     tr = tmp_path / "trace.jsonl"
-    with EmulatorProcess("--speed", str(SPEED), "--trace", tr) as emu, \
+    with EmulatorProcess("--speed", str(SPEED), "--trace", tr, *TWIN) as emu, \
             RigLink(emu.path) as link:
         rp = RigPlant(link, Calibration(), DT, time_scale=SPEED, stale_s=STALE_S)
         res = run_rig(make(), rp, ref, 15.0)
@@ -430,7 +433,7 @@ def test_imu_on_its_own_port(tmp_path: Path) -> None:
 
     from tcawrist.cli.rig import make_app
 
-    with EmulatorProcess("--speed", str(SPEED), "--imu-pty") as emu:
+    with EmulatorProcess("--speed", str(SPEED), "--imu-pty", *TWIN) as emu:
         out = tmp_path / "run"
         r = CliRunner().invoke(make_app(), [
             "run", "--port", emu.path, "--imu-port", emu.imu_path, "--duration", "6",
@@ -445,3 +448,86 @@ def test_imu_on_its_own_port(tmp_path: Path) -> None:
     raw = np.genfromtxt(out / "rig_circle_pid.csv", delimiter=",", names=True)
     assert np.all(raw["faults"][:-1].astype(int) & 0x04)  # firmware: no IMU of its own
     assert np.nanmax(raw["imu_age_s"]) < 0.5
+
+
+def _rig_cli(*args: str):  # noqa: ANN202
+    from typer.testing import CliRunner
+
+    from tcawrist.cli.rig import make_app
+
+    return CliRunner().invoke(make_app(), list(args))
+
+
+def test_cli_run_limits_are_validated_before_connecting(tmp_path: Path) -> None:
+    for extra, msg in [
+        (["--stale-ms", "1e9"], "--stale-ms: must be in [1, 2000] ms"),
+        (["--stale-ms", "0"], "--stale-ms: must be in [1, 2000] ms"),
+        (["--reconnect-s", "1e6"], "--reconnect-s: must be in [0, 60] s"),
+        (["--speed", "inf"], "--speed: must be in [0.01, 100]"),
+        (["--rate", "1000"], "--rate: must be in [0.5, 200] Hz"),
+        (["--imu-baud", "12345"], "--imu-baud: expected one of"),
+        (["--duration", "1e9"], "the limit is 1,000,000 periods"),
+        (["--duration", "0.01"], "shorter than one period"),
+    ]:
+        r = _rig_cli("run", "--port", "/dev/ttyNOPE9", "--out", str(tmp_path / "o"), *extra)
+        assert r.exit_code == 2, (extra, r.output)
+        assert msg in r.output and "Traceback" not in r.output, (extra, r.output)
+    assert not (tmp_path / "o").exists()
+
+
+def test_cli_second_run_into_the_same_folder_keeps_the_first_log(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    out.mkdir()
+    first = out / "rig_circle_pid.csv"
+    first.write_text("t_s,meas_theta_deg\n0,1\n")
+    before = first.read_bytes()
+    r = _rig_cli("run", "--port", "/dev/ttyNOPE9", "--out", str(out))
+    assert r.exit_code == 2 and "never overwritten" in r.output, r.output
+    assert first.read_bytes() == before and sorted(p.name for p in out.iterdir()) == [
+        first.name]
+
+
+def test_cli_run_refuses_a_speed_the_device_clock_does_not_run_at(tmp_path: Path) -> None:
+    with EmulatorProcess("--speed", "4") as emu:
+        r = _rig_cli("run", "--port", emu.path, "--duration", "2", "--speed", "1",
+                     "--out", str(tmp_path / "o"))
+    assert r.exit_code == 2, r.output
+    flat = " ".join(r.output.split())
+    assert "--speed 1: the device's clock runs" in flat and "pass --speed 4" in flat, flat
+    assert not (tmp_path / "o").exists()
+
+
+def test_cli_run_stops_on_the_device_thermal_limit(tmp_path: Path) -> None:
+    """A model that believes the TCAs cool 10x faster lets the controller hold the cap;
+    the emulated firmware's own bound cuts the channel after ~5.3 s and the run stops."""
+    from tcawrist import params as tp
+
+    cold = tp.load("paper").replace(tca={"conductance_W_per_K": 0.235})
+    model = tmp_path / "cold.toml"
+    model.write_text(tp.to_toml(cold.replace(name="cold")))
+    out = tmp_path / "o"
+    with EmulatorProcess("--speed", "5") as emu:
+        r = _rig_cli("run", "--port", emu.path, "--duration", "20", "--speed", "5",
+                     "--stale-ms", "500", "--model", str(model), "-o", "radius_deg=80",
+                     "--out", str(out))
+    flat = " ".join(r.output.split())
+    assert r.exit_code == 1, flat
+    assert "warning" in flat and "model 'cold'" in flat  # 80° is out of reach
+    assert "DeviceThermalLimitError" in flat and "THERMAL_LIMIT" in flat, flat
+    assert "zero power and STOP were commanded and acknowledged by the device" in flat
+    log = read_log(out / "rig_circle_pid.csv")
+    # cut at 5.27 s of device time from a cold bound (closed form), seen one period later
+    assert 4.0 < log.t[-1] < 8.0, log.t[-1]
+    assert np.all(log.u[-1] == 0)
+    summary = json.loads((out / "rig_circle_pid_metrics.json").read_text())
+    assert "DeviceThermalLimitError" in summary["stop_reason"]
+
+
+def test_cli_run_says_when_stop_could_not_be_delivered(tmp_path: Path) -> None:
+    with EmulatorProcess("--speed", "4", "--die-after", "40", *TWIN) as emu:
+        r = _rig_cli("run", "--port", emu.path, "--duration", "80", "--speed", "4",
+                     "--stale-ms", "500", "--reconnect-s", "0", "--out", str(tmp_path / "o"))
+    flat = " ".join(r.output.split())
+    assert r.exit_code == 1, flat
+    assert "run ended early" in flat and "could not be delivered" in flat, flat
+    assert "acknowledged by the device" not in flat

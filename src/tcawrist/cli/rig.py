@@ -153,6 +153,11 @@ def make_app() -> typer.Typer:
         seed: Annotated[int, typer.Option("--seed", help="Seed of the fault injection.")] = 0,
         trace: Annotated[Path | None, typer.Option(
             "--trace", help="JSON-lines trace of received frames and applied duty.")] = None,
+        therm: Annotated[list[str], typer.Option(
+            "--therm", help="A worst case of the device thermal limit other than the "
+            "firmware's default, key=value (c_min_J_per_K, lambda_min_W_per_K, ...), as a "
+            "firmware built with -DTHERM_... for a measured rig; repeat for several.")
+        ] = [],  # noqa: B006
     ) -> None:
         """Serve the firmware protocol on a pseudo-terminal with the digital twin behind it.
 
@@ -183,9 +188,15 @@ def make_app() -> typer.Typer:
                 check_outputs([(Path(link), "--link")], overwrite=True)
         except OutputError as exc:
             _fail(str(exc))
+        from tcawrist.cli.track import parse_options
+
+        try:
+            therm_opts = tuple(parse_options(therm).items())
+        except ValueError as exc:
+            _fail(str(exc).replace("--option", "--therm"))
         try:
             cfg = EmulatorConfig(
-                speed=speed, params=params, link_path=link, drop_fraction=drop,
+                therm=therm_opts, speed=speed, params=params, link_path=link, drop_fraction=drop,
                 corrupt_fraction=corrupt, delay_s=delay_ms / 1e3, die_after_s=die_after,
                 replug_after_s=replug_after, replug_downtime_s=replug_downtime,
                 reboot_after_s=reboot_after,

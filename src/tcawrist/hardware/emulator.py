@@ -60,7 +60,7 @@ from tcawrist.hardware.orientation import (
 )
 
 __all__ = ["EmulatorConfig", "FirmwareState", "Emulator", "EmulatorProcess", "ThermalBound",
-           "THERM", "serve"]
+           "THERM", "TWIN_THERM", "therm_args", "serve"]
 
 FIRMWARE_VERSION = (0, 1, 0)
 N_CHANNELS = 12
@@ -81,6 +81,17 @@ PWM_TOP = 1000
 THERM = {"lambda_min_W_per_K": 0.01645, "c_min_J_per_K": 0.290, "c_max_J_per_K": 1.100,
          "v_max_V": 12.6, "r_min_ohm": 19.0, "t_amb_max_C": 35.0, "t_max_C": 150.0,
          "margin_K": 10.0, "hyst_K": 20.0, "step_s": 0.010}
+
+#: The worst cases a firmware built for the digital twin would carry (``twin`` preset: C
+#: 0.824 J/K x 0.97..1.03, lambda 0.0235 W/K x 0.96..1.05, each 5 % on the unsafe side):
+#: ``rig emulate --therm c_min_J_per_K=0.76 ...``, for runs that are compared with a
+#: simulation of the twin (the defaults cut a channel held at 80 % after 5.3 s).
+TWIN_THERM = {"c_min_J_per_K": 0.76, "c_max_J_per_K": 0.89, "lambda_min_W_per_K": 0.0214}
+
+
+def therm_args(values: dict[str, float]) -> list[str]:
+    """``rig emulate`` options for thermal-bound worst cases (``["--therm", "k=v", ...]``)."""
+    return [a for k, v in values.items() for a in ("--therm", f"{k}={v:g}")]
 
 
 class ThermalBound:
@@ -109,6 +120,7 @@ class ThermalBound:
         self.cut_K = c["t_max_C"] - c["margin_K"] - c["t_amb_max_C"]
         self.rearm_K = self.cut_K - c["hyst_K"]
         self.t_amb_max_C = c["t_amb_max_C"]
+        self.step_s = c["step_s"]
         self.rise = [0.0] * n
         self.held = 0
 
@@ -143,7 +155,7 @@ class ThermalBound:
         ss = min(self.ocr(duty), PWM_TOP) / PWM_TOP * self.ss_full_K
         if ss <= self.cut_K:
             return math.inf
-        tau = -THERM["step_s"] / math.log(1.0 - self.a_heat)
+        tau = -self.step_s / math.log(1.0 - self.a_heat)
         return -tau * math.log(1.0 - self.cut_K / ss)
 
 
@@ -205,6 +217,9 @@ class EmulatorConfig:
         Seed of the fault injection and IMU noise.
     trace_path
         JSON-lines trace file (None: none).
+    therm
+        Worst cases of the device thermal bound that differ from the firmware's defaults
+        (:data:`THERM` keys), as a firmware built with ``-DTHERM_...`` for a measured rig.
     """
 
     speed: float = 1.0
@@ -236,8 +251,16 @@ class EmulatorConfig:
     imu_pty: bool = False
     seed: int = 0
     trace_path: str | None = None
+    therm: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "therm", tuple((str(k), float(v)) for k, v in self.therm))
+        for k, v in self.therm:
+            if k not in THERM:
+                raise ValueError(f"EmulatorConfig.therm: unknown key {k!r} (known: "
+                                 f"{', '.join(THERM)})")
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"EmulatorConfig.therm: {k} must be > 0, got {v}")
         if not (math.isfinite(self.speed) and 0 < self.speed <= 100):
             raise ValueError(f"EmulatorConfig.speed must be in (0, 100], got {self.speed}")
         for name in ("drop_fraction", "corrupt_fraction"):
@@ -317,7 +340,7 @@ class Emulator:
             quat_from_axis_angle((1, 0, 0), math.radians(config.base_tilt_deg)))
         self.q_mount = quat_from_axis_angle((0, 0, 1), math.radians(config.mount_yaw_deg))
         #: the device thermal bound (kept across resets except a power-on, like .noinit)
-        self.therm = ThermalBound(config.n_channels)
+        self.therm = self._new_bound()
         self.fw = self._new_firmware(int(proto.ResetCause.POWER_ON))
         self.decoder = proto.Decoder()
         self.master: int | None = None
@@ -338,6 +361,9 @@ class Emulator:
         self.imu_path: str | None = None
 
     # ------------------------------------------------------------------ plumbing
+    def _new_bound(self) -> ThermalBound:
+        return ThermalBound(self.cfg.n_channels, {**THERM, **dict(self.cfg.therm)})
+
     def _new_firmware(self, reset_cause: int) -> FirmwareState:
         fw = FirmwareState(self.cfg.n_channels, self.cfg.hard_cap)
         fw.reset_cause = reset_cause
@@ -346,7 +372,7 @@ class Emulator:
         if reset_cause & proto.ResetCause.BROWN_OUT:
             fw.faults |= int(proto.FaultFlag.BROWNOUT_RESET)
         if reset_cause & proto.ResetCause.POWER_ON:
-            self.therm = ThermalBound(self.cfg.n_channels)  # no valid saved bound
+            self.therm = self._new_bound()  # no valid saved bound
         elif self.therm.held:
             fw.faults |= int(proto.FaultFlag.THERMAL_LIMIT)  # a cut channel stays cut
         return fw

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -39,7 +40,8 @@ def frame_indices(n: int, max_frames: int) -> np.ndarray:
 
 def animate_log(params: WristParams, result: SimResult, path: str | Path, fps: float = 10,
                 max_frames: int = 200, *, dpi: int = 80, elev: float = 20.0,
-                azim: float = -30.0) -> Path:
+                azim: float = -30.0,
+                on_progress: Callable[[float, float], None] | None = None) -> Path:
     """Animate a run's poses to a GIF (matplotlib's ``PillowWriter``).
 
     The run is subsampled evenly to at most ``max_frames`` frames (see
@@ -60,6 +62,9 @@ def animate_log(params: WristParams, result: SimResult, path: str | Path, fps: f
         Largest number of frames (>= 1).
     dpi, elev, azim
         Resolution, camera elevation and azimuth (degrees).
+    on_progress
+        Called as ``on_progress(frames_done, frames_total)`` after each rendered frame
+        (rendering takes about 0.2-0.3 s a frame: a 200-frame GIF about a minute).
 
     Returns
     -------
@@ -91,5 +96,8 @@ def animate_log(params: WristParams, result: SimResult, path: str | Path, fps: f
         return []
 
     anim = FuncAnimation(fig, frame, frames=len(idx), blit=False, repeat=False)
-    anim.save(path, writer=PillowWriter(fps=fps), dpi=dpi)
+    n = len(idx)
+    cb = None if on_progress is None else (lambda i, total: on_progress(float(i + 1),
+                                                                          float(total or n)))
+    anim.save(path, writer=PillowWriter(fps=fps), dpi=dpi, progress_callback=cb)
     return path
