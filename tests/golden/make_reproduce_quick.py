@@ -86,7 +86,8 @@ def numbers(results: dict[str, Any]) -> dict[str, list[Any]]:
 
     out: dict[str, list[Any]] = {}
     for path, value in flatten(results).items():
-        if path.startswith(_SKIP_PREFIX) or "solve_ms" in path or isinstance(value, str):
+        if (path.startswith(_SKIP_PREFIX) or "solve_ms" in path or "/key/" in path
+                or isinstance(value, str)):
             continue
         if path.startswith("bandwidth_runs"):  # the trials: their count is pinned, not each
             if path.endswith("/trials"):
@@ -113,5 +114,8 @@ if __name__ == "__main__":
     res = (json.loads(Path(sys.argv[1]).read_text()) if len(sys.argv) > 1 else run_quick())
     data = {"source": "tcawrist reproduce --quick --jobs 2 (tests/golden/make_reproduce_quick.py)",
             "tolerances": TOLERANCES, "numbers": numbers(res)}
-    GOLDEN.write_text(json.dumps(data, indent=1, allow_nan=True) + "\n")
+    lines = [f"  {json.dumps(k)}: {json.dumps(v, allow_nan=True)}"
+             for k, v in data["numbers"].items()]
+    head = json.dumps({k: v for k, v in data.items() if k != "numbers"}, indent=1)[:-2]
+    GOLDEN.write_text(head + ',\n "numbers": {\n' + ",\n".join(lines) + "\n }\n}\n")
     print(f"wrote {GOLDEN}: {len(data['numbers'])} numbers")
