@@ -346,17 +346,10 @@ def resolve(inputs: Mapping[str, Any], root: Path | None = None) -> Any:
         Flat case inputs (see :func:`case_inputs`).
     root
         Folder that relative parameter-file paths are read from.
-
-    Raises
-    ------
-    RuntimeError
-        The scenario type is not available in this installation.
     """
-    try:
-        from tcawrist.experiments.scenario import ControllerKind, Scenario, Start
-        from tcawrist.sim.sensors import ImuModel
-    except ImportError as exc:
-        raise RuntimeError(f"tcawrist.experiments.scenario is not available ({exc})") from exc
+    from tcawrist.experiments.scenario import ControllerKind, Scenario, Start
+    from tcawrist.sim.sensors import ImuModel
+
     model, plant = perturbed_params(inputs, root)
     options = tuple(sorted((k[4:], float(v)) for k, v in inputs.items()
                            if k.startswith("opt.")))

@@ -42,9 +42,9 @@ class SpecError(ValueError):
     """A sweep spec is invalid; the message starts with the key path of the problem."""
 
 
-#: Controllers of the scenario contract (replaced by the values of ``ControllerKind`` when
-#: :mod:`tcawrist.experiments.scenario` is importable).
-CONTROLLERS: tuple[str, ...] = ("pid-paper", "nmpc-paper", "nmpc-ekf")
+#: Controllers a spec names (the values of ``ControllerKind``; aliases are accepted too).
+CONTROLLERS: tuple[str, ...] = ("pid-paper", "pid-tuned", "nmpc-paper", "nmpc-ekf",
+                                "nmpc-adaptive")
 TRAJECTORIES: tuple[str, ...] = ("circle", "square", "star", "steps", "sweep", "bandwidth")
 
 #: Short names of the TCA parameters: (section, SI field, per-TCA scale in ``twin`` or None).
@@ -417,10 +417,8 @@ def _check_support(dist: Distribution, path: str, lower: float | None, strict: b
 
 # ----------------------------------------------------------------------- sections
 def _controller_values() -> tuple[str, ...]:
-    try:
-        from tcawrist.experiments.scenario import ALIASES, ControllerKind
-    except ImportError:
-        return CONTROLLERS
+    from tcawrist.experiments.scenario import ALIASES, ControllerKind
+
     return (*(str(k.value) for k in ControllerKind), *ALIASES)
 
 
@@ -428,10 +426,8 @@ def _controller(value: str, path: str, controllers: tuple[str, ...]) -> str:
     """The canonical controller name (an alias such as ``nmpc`` becomes its kind)."""
     if value not in controllers:
         raise _err(path, f"unknown controller {value!r} (known: {', '.join(controllers)})")
-    try:
-        from tcawrist.experiments.scenario import ControllerKind
-    except ImportError:
-        return value
+    from tcawrist.experiments.scenario import ControllerKind
+
     return str(ControllerKind.parse(value).value)
 
 
