@@ -194,6 +194,8 @@ def test_fitting_k_and_c_together_is_flagged() -> None:
     log = twin_log(TRUE_T, seed=4, duration=120.0, temperatures=True)
     r = identify(log, PAPER, fit="k,c", options=FitOptions(max_iter=2))
     assert any("'k' and 'c' are strongly correlated" in w for w in r.warnings), r.warnings
+    assert any("'c' and 'k' are fitted together but c and k enter only as c/k" in w
+               for w in r.warnings), r.warnings  # said before the fit, whatever it finds
     assert abs(r.correlation[0, 1]) > 0.999
 
 
@@ -227,14 +229,17 @@ def test_no_excitation_of_a_tca_is_named() -> None:
         identify(log, PAPER, fit="c3")
 
 
-def test_non_uniform_sampling_is_named() -> None:
+def test_a_gap_too_long_to_resample_is_named() -> None:
+    """Jitter and short gaps are resampled (tests/ident/test_logs.py); a long gap is not."""
     log = _short_log(20.0)
     t = log.t.copy()
-    t[50:] += 0.05
-    bad = SimResult(t, log.x, log.u, {"source": "jittery.csv"})
+    t[50:] += 0.4  # 4 periods without a row: a gap of 5 periods
+    bad = SimResult(t, log.x, log.u, {"source": "gappy.csv"})
     with pytest.raises(IdentificationError,
-                       match="jittery.csv: non-uniform sampling.*row 51 follows row 50"):
+                       match=r"gappy.csv: a gap of 0.5 s \(5.0 sample periods.*rows 50 and 51"):
         identify(bad, PAPER, fit="c")
+    r = identify(bad, PAPER, fit="c", options=FitOptions(max_gap_periods=6, bootstrap=0))
+    assert r.preprocessing.resampled and r.preprocessing.missing_periods == 4
 
 
 def test_too_few_samples() -> None:

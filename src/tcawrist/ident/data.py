@@ -25,6 +25,8 @@ EXCITATION_W = 0.05
 DT_TOLERANCE = 1e-3
 #: Fewest samples in the training part.
 MIN_SAMPLES = 20
+#: Decimation never makes the sample period longer than tau / DECIMATION_TAU.
+DECIMATION_TAU = 20.0
 
 
 class IdentificationError(ValueError):
@@ -124,7 +126,8 @@ def _period(t: np.ndarray) -> float:
 
 
 def resample_uniform(t: np.ndarray, tilt: np.ndarray, temps: np.ndarray, u: np.ndarray,
-                     dt: float, max_gap_periods: float, source: str = "log"
+                     dt: float, max_gap_periods: float, source: str = "log",
+                     hold_s: float | None = None
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
     """Put a jittered log with missing rows on the uniform grid ``t0 + k dt``.
 
@@ -134,8 +137,11 @@ def resample_uniform(t: np.ndarray, tilt: np.ndarray, temps: np.ndarray, u: np.n
       energy of every period otherwise (the thermal model is linear in the power).
     * **Pose** (tilt coordinates, regular at ``theta = 0``) and **temperatures** are
       interpolated linearly between the logged samples.
-    * A gap longer than ``max_gap_periods`` periods is an error: the device's command
-      watchdog may have cut the power in it, and the pose in between is unknown.
+    * ``hold_s``: in a rig log a power is held at most this long after its row (the
+      device's command watchdog zeroes the outputs 0.5 s after the last command), then
+      zero; None holds it until the next row.
+    * A gap longer than ``max_gap_periods`` periods is an error: the pose in it is unknown
+      (and, without ``hold_s``, the power too).
 
     Returns
     -------
@@ -159,11 +165,13 @@ def resample_uniform(t: np.ndarray, tilt: np.ndarray, temps: np.ndarray, u: np.n
     n = int(math.floor((t[-1] - t[0]) / dt + 1e-6)) + 1
     g = t[0] + dt * np.arange(n)
     # cumulative energy of the step function at any time, then per grid period
-    E = np.concatenate([np.zeros((1, u.shape[1])), np.cumsum(u[:-1] * steps[:, None], axis=0)])
+    hold = math.inf if hold_s is None else float(hold_s)
+    E = np.concatenate([np.zeros((1, u.shape[1])),
+                        np.cumsum(u[:-1] * np.minimum(steps, hold)[:, None], axis=0)])
 
     def energy(tq: np.ndarray) -> np.ndarray:
         j = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, t.size - 1)
-        return E[j] + u[j] * (tq - t[j])[:, None]
+        return E[j] + u[j] * np.minimum(tq - t[j], hold)[:, None]
 
     Eg = energy(g)
     ug = np.empty((n, u.shape[1]))
@@ -195,7 +203,7 @@ def decimate(t: np.ndarray, tilt: np.ndarray, temps: np.ndarray, u: np.ndarray, 
 
 def prepare(log: SimResult, holdout: float = 0.3, *, max_power_W: float | None = None,
             max_samples: int | None = None, max_gap_periods: float = 4.0,
-            time_constant_s: float | None = None
+            time_constant_s: float | None = None, hold_s: float | None = None
             ) -> tuple[IdentData, Preprocessing]:
     """Check a log, put it on a uniform grid, bound its size and split it.
 
@@ -217,6 +225,8 @@ def prepare(log: SimResult, holdout: float = 0.3, *, max_power_W: float | None =
         Longest gap (in sample periods) the resampling bridges.
     time_constant_s
         Thermal time constant of the start model, to warn when decimation comes close to it.
+    hold_s
+        Longest time a logged power is held in a gap (see :func:`resample_uniform`).
 
     Returns
     -------
@@ -259,23 +269,33 @@ def prepare(log: SimResult, holdout: float = 0.3, *, max_power_W: float | None =
     resampled, missing = False, 0
     if np.abs(steps - dt).max() > DT_TOLERANCE * dt:
         t, tilt, temps, u, missing = resample_uniform(t, tilt, temps, u, dt, max_gap_periods,
-                                                      src)
+                                                      src, hold_s)
         resampled = True
+        held = ("" if hold_s is None else
+                f", each held at most {hold_s:g} s (the device's command watchdog)")
         notes.append(f"resampled to a uniform {dt:.4g} s grid: logged periods ranged "
                      f"{steps.min():.4g} .. {steps.max():.4g} s, {missing} missing period(s) "
-                     f"filled (powers: time-weighted mean of the applied step function; pose: "
-                     f"linear interpolation)")
+                     f"filled (powers: time-weighted mean of the applied step function{held}; "
+                     f"pose: linear interpolation)")
     q = 1
     if max_samples is not None and t.size > max_samples:
+        # decimate, but never coarser than a twentieth of the thermal time constant (the
+        # fit must still resolve it); if the log is still too long, fit its first part
         q = int(math.ceil((t.size - 1) / (max_samples - 1)))
-        t, tilt, temps, u = decimate(t, tilt, temps, u, q)
-        note = (f"decimated by {q} ({t.size} of {log.t.size} samples kept, period "
-                f"{q * dt:.4g} s) to bound memory: powers averaged over each {q} periods, pose "
-                f"sampled; the fit resolves only time scales well above {q * dt:.3g} s")
-        if time_constant_s is not None and q * dt > 0.1 * time_constant_s:
-            note += (f" — that is more than a tenth of the thermal time constant "
-                     f"({time_constant_s:.1f} s): raise --max-samples or cut the log")
-        notes.append(note)
+        if time_constant_s is not None:
+            q = max(1, min(q, int(time_constant_s / (DECIMATION_TAU * dt))))
+        n_before = t.size
+        if q > 1:
+            t, tilt, temps, u = decimate(t, tilt, temps, u, q)
+            notes.append(f"decimated by {q} to bound memory (period {q * dt:.4g} s, "
+                         f"{t.size} of {n_before} samples kept): powers averaged over each "
+                         f"{q} periods, pose sampled")
+        if t.size > max_samples:
+            keep = max_samples
+            notes.append(f"truncated to bound memory: fitting and validating on the first "
+                         f"{(keep - 1) * q * dt:.0f} s of {t[-1] - t[0]:.0f} s ({keep} samples "
+                         f"at {q * dt:.4g} s; raise --max-samples to use more)")
+            t, tilt, temps, u = t[:keep], tilt[:keep], temps[:keep], u[:keep]
         dt = q * dt
     n_train = int(math.floor((1.0 - holdout) * t.size + 1e-9))
     if n_train < MIN_SAMPLES:
@@ -362,8 +382,13 @@ def check_pose_units(data: IdentData, predicted_tilt: np.ndarray) -> None:
     dp = (predicted_tilt[:k] - predicted_tilt[0]).ravel()
     follows = float(dm @ dp) / max(float(np.linalg.norm(dm) * np.linalg.norm(dp)), 1e-300)
     # the measured motion has the predicted shape, only ~57 times smaller (an idle wrist,
-    # whose pose is noise, does not correlate with the prediction)
-    if 180 / math.pi / 3 < ratio < 180 / math.pi * 3 and follows > 0.5:
+    # whose pose is noise, does not correlate with the prediction); or phi in radians too:
+    # every direction within 0 .. 2 pi "degrees" while the prediction sweeps around
+    phi_m = np.mod(np.arctan2(data.tilt[:k, 1], data.tilt[:k, 0]), 2 * math.pi)
+    phi_p = np.mod(np.arctan2(predicted_tilt[:k, 1], predicted_tilt[:k, 0]), 2 * math.pi)
+    phi_rad = (float(phi_m.max()) <= math.radians(2 * math.pi) * 1.001
+               and float(np.ptp(phi_p)) > 1.0)
+    if 180 / math.pi / 3 < ratio < 180 / math.pi * 3 and (follows > 0.5 or phi_rad):
         theta_max = math.degrees(2 * math.asin(min(1.0, float(np.max(np.hypot(*data.tilt.T))))))
         raise IdentificationError(
             f"{data.source}: the logged pose moves {ratio:.0f} times less than the start "

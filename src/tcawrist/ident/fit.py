@@ -97,6 +97,9 @@ class FitOptions:
         during the fit, so 20 000 samples stay below about 0.5 GB).
     max_gap_periods
         Longest gap in a log (sample periods) that resampling bridges.
+    command_timeout_s
+        In a rig log (``meta["rig_log"]``), the device holds a power at most this long
+        after the last command (its command watchdog), then zero: used in gaps.
     """
 
     holdout: float = 0.3
@@ -112,6 +115,7 @@ class FitOptions:
     consider: Mapping[str, tuple[float, float]] | None = None
     max_samples: int = 20_000
     max_gap_periods: float = 4.0
+    command_timeout_s: float = 0.5
 
     def __post_init__(self) -> None:
         if self.max_samples < 2 * MIN_SAMPLES:
@@ -430,7 +434,8 @@ def identify(log: SimResult, start: WristParams, fit: Sequence[str] | str | None
     tau = start.thermal_time_constant_s
     data, pre = prepare(log, opts.holdout, max_power_W=start.max_power_W,
                         max_samples=opts.max_samples, max_gap_periods=opts.max_gap_periods,
-                        time_constant_s=tau)
+                        time_constant_s=tau,
+                        hold_s=opts.command_timeout_s if log.meta.get("rig_log") else None)
     meta_T = str(log.meta.get("temperatures", "")) or (
         "measured" if data.temps_measured.any() else "unmeasured")
     try:
@@ -440,7 +445,7 @@ def identify(log: SimResult, start: WristParams, fit: Sequence[str] | str | None
             raise
         raise IdentificationError(str(exc)) from None
     check_excitation(data, names, tau)
-    warnings = list(pre.notes and [n for n in pre.notes if n.startswith("decimated")])
+    warnings = [n for n in pre.notes if n.startswith(("decimated", "truncated"))]
     warnings += structural_warnings(names, bool(data.temps_measured.all()))
     model = WristModel(start)
     p0 = model.p.copy()

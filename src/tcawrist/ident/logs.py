@@ -193,6 +193,7 @@ def read_ident_log(path: str | Path, pose: PoseSource | str = PoseSource.AUTO,
     u = np.column_stack([data[f"P{i}_W"] for i in (1, 2, 3)])
     measured_T = bool(use_T and np.isfinite(x[:, 4:]).any())
     meta = {"source": str(path), "pose_source": pose.value,
+            "rig_log": "deadline_misses" in header,
             "pose_columns": list(pc),
             "temperatures": "measured" if measured_T else "unmeasured",
             "temperatures_note": note if (measured_T or not use_T)
