@@ -85,6 +85,44 @@ def executor_runner(jobs: int) -> Any:
     return run
 
 
+def _robustness_section(out: Path, samples: int, jobs: int) -> None:
+    """Run the robustness study (resumable, under ``out/robustness``) and append its section
+    to report.md, report.html and results.json (every number predicted: out of sample)."""
+    import json
+
+    from tcawrist.cli.progress import make_progress
+    from tcawrist.sweep.robustness import format_tables, run_study_set, summarize
+
+    folder = out / "robustness"
+    with make_progress(unit="cases") as pb:
+        bar = pb.add_task("robustness study", total=0)
+        tables = run_study_set(folder, samples=samples, jobs=jobs,
+                               on_progress=lambda d, n: pb.update(bar, completed=d, total=n))
+    s = summarize(tables)
+    md = ["", "## Robustness on plants the controllers do not know (predicted ᵖ)", "",
+          f"{samples} perturbed plants per trajectory (circle, square, star) and airflow "
+          f"(still, λ x 1.5): {6 * samples} plants, each of k, c, λ, C_th scaled by an "
+          "independent uniform factor in [0.7, 1.3]; 0.2° IMU noise; the thermal guard for "
+          "a 30 % model error for every controller; metrics after the 30 s lead-in. "
+          "docs/robust_control.md describes the study.", "",
+          format_tables(s, str(folder)), ""]
+    with (out / "report.md").open("a") as fh:
+        fh.write("\n".join(md))
+    res = json.loads((out / "results.json").read_text())
+    res["robustness"] = {
+        "samples_per_condition": samples, "provenance": "predicted",
+        "stats": {f"{c}/{k}/{m}": list(v) for (c, k, m), v in s.stats.items()},
+        "wins": {f"{c}/{p}": v for (c, p), v in s.wins.items()},
+        "max_true_temperature_C": s.max_true_temperature_C,
+        "t_max_violations": s.t_max_violations, "failed": s.failed,
+        "worst": {c: {"case_id": w[0], "study": w[1], "topview_rmse_deg": w[2]}
+                  for c, w in s.worst.items()}}
+    (out / "results.json").write_text(json.dumps(res, indent=2, default=float) + "\n")
+    from tcawrist.experiments.report import _html
+
+    (out / "report.html").write_text(_html((out / "report.md").read_text(), out))
+
+
 def register(app: typer.Typer) -> None:
     """Add the `reproduce` command."""
 
@@ -95,6 +133,10 @@ def register(app: typer.Typer) -> None:
         out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("reproduction"),
         jobs: Annotated[int, typer.Option("--jobs", help="Worker processes (default: all "
                                           "cores).")] = 0,
+        robustness: Annotated[int | None, typer.Option(
+            "--robustness", help="Perturbed plants per trajectory and airflow in the "
+            "robustness section (default: 34 = 204 plants, 0 with --quick; 0 leaves the "
+            "section out).")] = None,
     ) -> None:
         """Regenerate the paper's tables and figures on the digital twin.
 
@@ -112,6 +154,11 @@ def register(app: typer.Typer) -> None:
         if jobs < 0:
             typer.secho("error: --jobs must be >= 0", fg="red", err=True)
             raise typer.Exit(2)
+        samples = (0 if quick else 34) if robustness is None else robustness
+        if not 0 <= samples <= 10_000:
+            typer.secho(f"error: --robustness must be in 0..10000, got {samples}", fg="red",
+                        err=True)
+            raise typer.Exit(2)
         n = jobs or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
                      else (os.cpu_count() or 1))
         t0 = time.perf_counter()
@@ -125,6 +172,8 @@ def register(app: typer.Typer) -> None:
 
             res = run(out, quick=quick, jobs=n, run_tasks=executor_runner(n), on_done=done)
         path = write_report(res, out)
+        if samples > 0:
+            _robustness_section(out, samples, n)
         wall = time.perf_counter() - t0
         typer.echo(f"wrote {path}, {out / 'report.html'}, {out / 'results.json'} "
                    f"({wall:.0f} s, {n} jobs)")
