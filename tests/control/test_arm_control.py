@@ -200,3 +200,13 @@ def test_arm_metrics_zero_on_the_reference_and_millimetres(arm3: ArmModel) -> No
     assert {"tip_rmse_mm", "tip_me_mm", "modules"} <= set(d)
     assert "theta_rmse_deg" in d["modules"][0]
     _ = kin  # kinematics imported for the reader: tilt/pose conventions as the wrist
+
+
+def test_the_report_formatter_is_pure_markdown() -> None:
+    from tcawrist.experiments.arm import ArmReport, ArmReportRow, format_arm_report
+
+    row = ArmReportRow("twin", "square", "nmpc", 0.27, 1.12, (0.06, 0.08, 0.09), 71.0, 1.5,
+                       9.0, 0)
+    text = format_arm_report(ArmReport((row, row), "arm3", 20.0, False))
+    assert "**Plant: twin**" in text and text.count("| square | nmpc | 0.27 |") == 2
+    assert "0.06, 0.08, 0.09" in text
