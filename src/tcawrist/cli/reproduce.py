@@ -123,6 +123,27 @@ def _robustness_section(out: Path, samples: int, jobs: int) -> None:
     (out / "report.html").write_text(_html((out / "report.md").read_text(), out))
 
 
+def _arm_section(out: Path, quick: bool) -> None:
+    """PID per module against the whole-arm NMPC (every number predicted: out of sample),
+    appended to report.md/html and results.json."""
+    import dataclasses
+    import json
+
+    from tcawrist.experiments.arm import arm_report, format_arm_report
+    from tcawrist.experiments.report import _html
+
+    typer.echo("arm: PID per module and the whole-arm NMPC ...", err=True)
+    rep = arm_report(quick=quick)
+    with (out / "report.md").open("a") as fh:
+        fh.write("\n\n## The multi-segment arm (predicted ᵖ)\n\n" + format_arm_report(rep)
+                 + "\n")
+    res = json.loads((out / "results.json").read_text())
+    res["arm"] = {"provenance": "predicted", "quick": rep.quick, "model": rep.model,
+                  "rows": [dataclasses.asdict(r) for r in rep.rows]}
+    (out / "results.json").write_text(json.dumps(res, indent=2, default=float) + "\n")
+    (out / "report.html").write_text(_html((out / "report.md").read_text(), out))
+
+
 def register(app: typer.Typer) -> None:
     """Add the `reproduce` command."""
 
@@ -137,6 +158,9 @@ def register(app: typer.Typer) -> None:
             "--robustness", help="Perturbed plants per trajectory and airflow in the "
             "robustness section (default: 34 = 204 plants, 0 with --quick; 0 leaves the "
             "section out).")] = None,
+        arm: Annotated[bool | None, typer.Option(
+            "--arm/--no-arm", help="The three-module arm section (default: on, off with "
+            "--quick).")] = None,
     ) -> None:
         """Regenerate the paper's tables and figures on the digital twin.
 
@@ -174,6 +198,8 @@ def register(app: typer.Typer) -> None:
         path = write_report(res, out)
         if samples > 0:
             _robustness_section(out, samples, n)
+        if (not quick) if arm is None else arm:
+            _arm_section(out, quick)
         wall = time.perf_counter() - t0
         typer.echo(f"wrote {path}, {out / 'report.html'}, {out / 'results.json'} "
                    f"({wall:.0f} s, {n} jobs)")
