@@ -182,9 +182,11 @@ def make_app() -> typer.Typer:
         if not 0 <= protocol_version <= 255:
             _fail(f"--protocol-version: must be in 0..255, got {protocol_version}")
         try:
-            if trace is not None:  # the trace is appended to: an existing one is kept
-                check_outputs([(trace, "--trace")], overwrite=True)
-            if link is not None:
+            if trace is not None:  # a new file: an existing one (a result?) is never touched
+                check_outputs([(trace, "--trace")], overwrite=False)
+            if link is not None:  # replaces an old symlink, never a file
+                if Path(link).exists() and not Path(link).is_symlink():
+                    _fail(f"--link: {link} exists and is not a symlink; choose a new path")
                 check_outputs([(Path(link), "--link")], overwrite=True)
         except OutputError as exc:
             _fail(str(exc))

@@ -248,7 +248,9 @@ def register(app: typer.Typer) -> None:
         summary["metrics_from_s"] = lead_in
         summary["metrics_whole_run"] = res.metrics_from(0.0).to_dict(degrees=True)
         summary.update({"model": mp.name, "plant": pp.name, "controller": kind.value,
-                        "estimator": res.meta.get("estimator"), "lead_in_s": lead_in})
+                        "estimator": res.meta.get("estimator"), "lead_in_s": lead_in,
+                        "trajectory": trajectory,
+                        "trajectory_options": dict(scenario.trajectory_options)})
         summary["wall_time_s"] = wall
         summary["reachable"] = [e.message() for e in reach.entries]
         windows = [(f"after the {lead_in:g} s lead-in" if lead_in > 0 else "whole run",
