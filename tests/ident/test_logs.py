@@ -169,6 +169,7 @@ def test_resampling_keeps_the_energy_of_the_step_function() -> None:
 
 
 # --------------------------------------------------------------------------- big logs
+@pytest.mark.slow
 def test_a_million_row_log_is_read_and_fitted_in_bounded_memory(tmp_path: Path) -> None:
     """10^6 rows (a 28 h rig log at 10 Hz): read streaming, decimated, truncated.
 
@@ -216,10 +217,12 @@ def test_a_million_row_log_is_read_and_fitted_in_bounded_memory(tmp_path: Path) 
                           "rss_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}}))
         """)
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                         timeout=300, check=True)
+                         timeout=300, check=False)
+    assert out.returncode == 0, out.stderr[-2000:]
     import json
 
     rep = json.loads(out.stdout.strip().splitlines()[-1])
+    print(rep)
     assert rep["rows"] == n
     assert rep["progress"][0] == pytest.approx(rep["progress"][1])  # progress reached 100 %
     assert rep["rss_MB"] < 1500, rep["rss_MB"]

@@ -220,8 +220,9 @@ def identify_command(
     steps: Annotated[int, typer.Option("--steps-per-sample", help="Radau IIA steps per "
                                        "sample period.")] = 1,
     max_samples: Annotated[int, typer.Option(
-        "--max-samples", help="Memory bound: longer logs are decimated to this many samples "
-        "(about 25 kB each during the fit).")] = 20_000,
+        "--max-samples", help="Memory bound: longer logs are decimated (never coarser than "
+        "tau/20), then truncated, to this many samples (about 50 kB per fitted sample).")
+    ] = 20_000,
     max_gap: Annotated[float, typer.Option(
         "--max-gap", help="Longest gap in the log (sample periods) that resampling "
         "bridges.")] = 4.0,
@@ -246,6 +247,7 @@ def identify_command(
     from tcawrist.ident import FitOptions, IdentificationError, identify
     from tcawrist.ident.logs import PoseSource, read_ident_log
     from tcawrist.ident.uncertainty import parse_consider
+    from tcawrist.sim.integrators import IntegrationError
     from tcawrist.sim.result import LogError
 
     report = report or out.with_suffix(".json")
@@ -280,7 +282,7 @@ def identify_command(
             res = identify(data, start, fit=fit, fix=fix, options=opts, on_progress=cb)
     except IdentificationError as exc:
         _fail(str(exc))
-    except FloatingPointError as exc:
+    except (FloatingPointError, IntegrationError) as exc:
         _fail(f"{log}: {exc}")
     try:
         write_outputs(res, log.name, start, out, report, plot)

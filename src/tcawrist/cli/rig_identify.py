@@ -154,6 +154,7 @@ def add_commands(rig_app: typer.Typer) -> None:
         from tcawrist.ident.excitation import design_excitation
         from tcawrist.ident.logs import read_ident_log
         from tcawrist.model import WristModel
+        from tcawrist.sim.integrators import IntegrationError
         from tcawrist.sim.result import LogError
 
         if not (math.isfinite(rate) and 0.5 <= rate <= 200):
@@ -253,7 +254,7 @@ def add_commands(rig_app: typer.Typer) -> None:
                 fitted = fit_log(data, start, fit=fit, fix=fix, options=opts, on_progress=cb)
         except (LogError, IdentificationError) as exc:
             _fail(f"{exc} (the log {log_path} is kept)", EXIT_FAULT)
-        except FloatingPointError as exc:
+        except (FloatingPointError, IntegrationError) as exc:
             _fail(f"{log_path}: {exc}", EXIT_FAULT)
         extra = {"excitation": design.to_dict(), "guard_estimate_max_C": est_max,
                  "guard_clips": res.guard_clips, "timing": timing.to_dict()}

@@ -60,6 +60,8 @@ from tcawrist.sim.result import SimResult
 __all__ = ["FitOptions", "Estimate", "IdentResult", "identify", "default_fit",
            "DEFAULT_POSE_ONLY", "DEFAULT_WITH_TEMPERATURES", "CANDIDATES"]
 
+#: Longest RK4 substep of the reference simulations (s): stable on the ~7 Hz mode.
+RK4_MAX_STEP_S = 0.005
 #: Fitted by default when the log has no temperatures (identifiable from the pose).
 DEFAULT_POSE_ONLY: tuple[str, ...] = ("c", "C_th")
 #: Fitted by default when all three temperatures are logged.
@@ -93,8 +95,9 @@ class FitOptions:
         Held structural constants and the range of their error for the model-error interval
         (:data:`.uncertainty.CONSIDER`, the default); ``{}``: none.
     max_samples
-        Memory bound: longer logs are decimated to this many samples (about 25 kB each
-        during the fit, so 20 000 samples stay below about 0.5 GB).
+        Memory bound: longer logs are decimated (never coarser than ``tau / 20``), then
+        truncated, to this many samples (about 50 kB per fitted sample during the fit, so
+        20 000 samples stay below about 0.8 GB).
     max_gap_periods
         Longest gap in a log (sample periods) that resampling bridges.
     command_timeout_s
@@ -303,6 +306,11 @@ def _finite(obj: Any) -> Any:
     return obj
 
 
+def _exp(x: float) -> float:
+    """``exp`` that saturates at ``exp(700)`` instead of overflowing (undetermined stds)."""
+    return math.exp(min(float(x), 700.0)) if math.isfinite(x) or x < 0 else math.exp(700.0)
+
+
 def default_fit(data: IdentData) -> tuple[str, ...]:
     """The default fitted set for a log: see the module docstring."""
     return DEFAULT_WITH_TEMPERATURES if data.temps_measured.all() else DEFAULT_POSE_ONLY
@@ -349,7 +357,9 @@ def _problem(data: IdentData, model: WristModel, start_p: np.ndarray, names: tup
 
 def _initial_trajectory(model: WristModel, prob: Problem, x0: np.ndarray, m: int
                         ) -> tuple[np.ndarray, np.ndarray]:
-    integ = IntervalIntegrator(model, prob.h, "rk4", substeps=max(1, math.ceil(20 / m)))
+    # RK4 must resolve the ~7 Hz mechanical mode: at most 5 ms per substep
+    integ = IntervalIntegrator(model, prob.h, "rk4",
+                               substeps=max(1, math.ceil(prob.h / RK4_MAX_STEP_S - 1e-9)))
     nodes = np.vstack([x0, integ.run(x0, prob.U)])
     stages = nodes[:-1] + (nodes[1:] - nodes[:-1]) / 3.0
     return nodes, stages
@@ -520,8 +530,8 @@ def identify(log: SimResult, start: WristParams, fit: Sequence[str] | str | None
         hi_th = th + half + sum(v[1] for v in shifts.values())
         if s.transform is par.Transform.LOG:
             std = val * st
-            lo, hi = val * math.exp(-quant * st), val * math.exp(quant * st)
-            me_lo, me_hi = val * math.exp(lo_th - th), val * math.exp(hi_th - th)
+            lo, hi = val * _exp(-quant * st), val * _exp(quant * st)
+            me_lo, me_hi = val * _exp(lo_th - th), val * _exp(hi_th - th)
         else:
             std = np.full(val.shape, s.scale * st)
             lo, hi = val - quant * std, val + quant * std

@@ -67,18 +67,22 @@ def _header(path: Path) -> list[str]:
             raise LogError(f"{path}: not a readable Parquet file: {exc}") from None
     try:
         with path.open("rb") as fh:
-            raw = fh.readline(1 << 16)
+            head = fh.read(1 << 12)
     except IsADirectoryError:
         raise LogError(f"{path}: is a directory, not a log file") from None
-    if not raw:
+    if not head:
         raise LogError(f"{path}: empty file")
-    if b"\x00" in raw:
-        raise LogError(f"{path}: binary data, not a CSV log")
+    raw = head.split(b"\n", 1)[0]
     try:
+        if b"\x00" in head:
+            raise UnicodeDecodeError("utf-8", head, 0, 1, "NUL byte")
         text = raw.decode("utf-8")
     except UnicodeDecodeError:
-        raise LogError(f"{path}: not a text (UTF-8) CSV log") from None
-    return [h.strip() for h in text.strip().split(",")]
+        raise LogError(f"{path}: binary data, not a CSV log (a text file with a header "
+                       f"line of column names)") from None
+    import csv
+
+    return [h.strip() for h in next(csv.reader([text.strip()]), [])]
 
 
 def _choose(header: list[str], pose: PoseSource, path: Path

@@ -75,7 +75,9 @@ class Validation:
 def simulate_log(params: WristParams, data: IdentData, x0: np.ndarray) -> np.ndarray:
     """States (n, 7, integration coordinates) over the log's powers from ``x0``."""
     model = WristModel(params)
-    integ = IntervalIntegrator(model, data.dt, "rk4", substeps=20)
+    # 20 substeps per 0.1 s sample, never longer than 5 ms (a decimated log's period)
+    integ = IntervalIntegrator(model, data.dt, "rk4",
+                               substeps=max(20, math.ceil(data.dt / 0.005 - 1e-9)))
     return np.vstack([x0, integ.run(x0, data.u[:-1])])
 
 
