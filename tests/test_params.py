@@ -125,3 +125,60 @@ def test_replace_rejects_unknown_field() -> None:
     assert q.mass.payload_kg == 0.05 and p.mass.payload_kg == 0.0
     with pytest.raises(ParameterError, match="unknown field"):
         p.replace(mass={"payload": 0.05})
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "message"),
+    [
+        ("ambient_C = 25.0", "ambient_C = 298.15", "it looks like kelvin: 298.15 K = 25 °C"),
+        ("ambient_C = 25.0", "ambient_C = -300.0", "below absolute zero"),
+        ("ambient_C = 25.0", "ambient_C = 77.0", "if this is fahrenheit: 25 °C"),
+        ("max_temperature_C = 150.0", "max_temperature_C = 20.0",
+         "must be at least 10 K above environment.ambient_C = 25 °C"),
+        ("max_temperature_C = 150.0", "max_temperature_C = 423.15",
+         "it looks like kelvin: 423.15 K = 150 °C"),
+        ("supply_voltage_V = 12.0", "supply_voltage_V = 12000.0",
+         "it looks like millivolts: 12000 mV = 12 V"),
+        ("resistance_ohm = 20.0", "resistance_ohm = 0.02", "7.2e+03 W per TCA at full duty"),
+        ("resistance_ohm = 20.0", "resistance_ohm = 20000.0", "check that resistance_ohm is in Ω"),
+        ("conductance_W_per_K = 0.0235", "conductance_W_per_K = 23.5",
+         "would heat a TCA by only 0.306 K"),
+    ],
+)
+def test_cross_checks_guess_the_slip(tmp_path: Path, old: str, new: str, message: str) -> None:
+    f = tmp_path / "slip.toml"
+    text = params.to_toml(params.load("paper"))
+    assert old in text
+    f.write_text(text.replace(old, new))
+    with pytest.raises(ParameterError) as exc:
+        params.load(f)
+    assert message in str(exc.value), str(exc.value)
+    assert str(f) in str(exc.value)
+
+
+def test_an_edited_copy_of_a_preset_is_named_after_its_file(tmp_path: Path) -> None:
+    text = params.to_toml(params.load("twin"))
+    same = tmp_path / "same.toml"
+    same.write_text(text)
+    assert params.load(same).name == "twin"  # identical: it is the preset
+    edited = tmp_path / "stiff_twin.toml"
+    edited.write_text(text.replace("stiffness_N_per_m = 238.0", "stiffness_N_per_m = 300.0"))
+    p = params.load(edited)
+    assert p.name == "stiff_twin" and "edited copy of preset 'twin'" in p.description
+    own = tmp_path / "x.toml"
+    own.write_text(text.replace('name = "twin"', 'name = "rig-b"')
+                   .replace("stiffness_N_per_m = 238.0", "stiffness_N_per_m = 300.0"))
+    assert params.load(own).name == "rig-b"  # a name of its own is kept
+
+
+def test_folders_and_binary_files_are_not_parameter_files(tmp_path: Path) -> None:
+    with pytest.raises(ParameterError, match="is a folder, not a parameter file"):
+        params.load(tmp_path)
+    b = tmp_path / "b.toml"
+    b.write_bytes(bytes(range(256)))
+    with pytest.raises(ParameterError, match="is a binary file"):
+        params.load(b)
+    u = tmp_path / "u.toml"
+    u.write_bytes(b"name = '\xff\xfe'\n")
+    with pytest.raises(ParameterError, match="is not UTF-8 text"):
+        params.load(u)

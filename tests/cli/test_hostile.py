@@ -88,7 +88,7 @@ class Command:
     options: list[st.SearchStrategy[list[str]]]
     mistakes: list[st.SearchStrategy[list[str]]]
     positional: st.SearchStrategy[list[str]] = field(default_factory=lambda: st.just([]))
-    default_cases: int = 200
+    default_cases: int = 300
     extra_codes: frozenset[int] = frozenset()
 
 
@@ -142,9 +142,9 @@ COMMANDS: list[Command] = [
         mistakes=[UNKNOWN, opt("--out", vals(["x.txt", "existing.toml", "a_file/x.toml",
                                               "dir.toml", "/proc/nope/x.toml",
                                               "a" * 300 + ".toml"]))],
-        default_cases=300),
+        ),
     Command("params list", ["params", "list"], options=[], mistakes=[UNKNOWN],
-            positional=st.one_of(st.just([]), anything.map(lambda v: [v])), default_cases=100),
+            positional=st.one_of(st.just([]), anything.map(lambda v: [v])), default_cases=150),
     Command(
         "show", ["show"],
         options=[opt("--theta", number), opt("--phi", number),
@@ -170,7 +170,7 @@ COMMANDS: list[Command] = [
                   fixed("--steps-per-sample", "0"), fixed("--out", "x.txt"),
                   fixed("--fit", "nonsense"), fixed("--params", "nope"),
                   fixed("--pose-noise-deg", "-1")],
-        default_cases=150),
+        ),
     Command(
         "sweep run", ["sweep", "run"],
         positional=path.map(lambda v: [v]),
@@ -181,7 +181,7 @@ COMMANDS: list[Command] = [
                   fixed("--out", "x.csv"), fixed("--synthetic", "-1"),
                   fixed("--synthetic", "nan"),
                   fixed("--ray-address", "host:1", "--jobs", "2")],
-        default_cases=150),
+        ),
     Command(
         "sweep report", ["sweep", "report"],
         positional=path.map(lambda v: [v]),
@@ -189,13 +189,12 @@ COMMANDS: list[Command] = [
                  opt("--worst", number), opt("--spec", path)],
         mistakes=[UNKNOWN, fixed("--worst", "-1"),
                   st.just(["binary.bin"]), st.just(["existing.csv"]), st.just(["dir.csv"])],
-        default_cases=150),
+        ),
     Command(
         "reproduce", ["reproduce"],
         options=[flag("--quick"), opt("--out", path), opt("--jobs", number)],
         mistakes=[UNKNOWN, fixed("--jobs", "-1"), fixed("--jobs", "abc"),
-                  opt("--out", vals(["a_file", "a_file/x", "/proc/nope/x", "a" * 300]))],
-        default_cases=100),
+                  opt("--out", vals(["a_file", "a_file/x", "/proc/nope/x", "a" * 300]))]),
     Command(
         "rig emulate", ["rig", "emulate", "--die-after", "0.05"],
         options=[opt("--speed", vals(["0", "-1", "inf", "nan", "1e9", "abc", "5", "100"])),
