@@ -165,6 +165,12 @@ class ThermalEkf:
         self._R = np.eye(2) * math.radians(measurement_std_deg) ** 2
         self._static = StaticSolver(model)
         self.innovation = np.zeros(2)
+        self._I = np.eye(self._n)
+        self._d3 = (np.arange(3), np.arange(3))
+        self._rate = -self.dt * self.thermal.lam / self.thermal.c_th
+        self._C = np.zeros((2, self._n))
+        if self._ib is not None:
+            self._C[:, self._ib:self._ib + 2] = np.eye(2)
         self.reset()
 
     @property
@@ -208,8 +214,8 @@ class ThermalEkf:
         m = float(x[self._im]) if self._im is not None else 1.0
         xn = x.copy()
         xn[:3], d_s, d_m = self.thermal.step_scaled(x[:3], u, s, m)
-        F = np.eye(self._n)
-        F[:3, :3] = np.diag(np.exp(-self.dt * s * self.thermal.lam / (m * self.thermal.c_th)))
+        F = self._I.copy()
+        F[self._d3] = np.exp(self._rate * (s / m))
         if self._is is not None:
             F[:3, self._is] = d_s
         if self._im is not None:
@@ -224,17 +230,20 @@ class ThermalEkf:
             x, F = self._predict(x, np.asarray(u_sent, float))
             P = F @ P @ F.T + self._Q
         z, Cz = self.predicted_top_view(x[:3])
-        C = np.zeros((2, self._n))
+        C = self._C  # offset columns set once in __init__
         C[:, :3] = Cz
         if self._ib is not None:
             z = z + x[self._ib:self._ib + 2]
-            C[:, self._ib:self._ib + 2] = np.eye(2)
-        y = top_view(*measurement)
-        S = C @ P @ C.T + self._R
-        K = np.linalg.solve(S, C @ P).T  # P C' S^-1 (P, S symmetric)
+        th, ph = float(measurement[0]), float(measurement[1])
+        y = np.array([th * math.cos(ph), th * math.sin(ph)])
+        CP = C @ P
+        S = CP @ C.T + self._R
+        det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+        S_inv = np.array([[S[1, 1], -S[0, 1]], [-S[1, 0], S[0, 0]]]) / det
+        K = (S_inv @ CP).T  # P C' S^-1 (P, S symmetric)
         self.innovation = y - z
         x = x + K @ self.innovation
-        IKC = np.eye(self._n) - K @ C
+        IKC = self._I - K @ C
         P = IKC @ P @ IKC.T + K @ self._R @ K.T  # Joseph form: stays symmetric PSD
         # with non-negative powers a TCA is never colder than the ambient
         x[:3] = np.maximum(x[:3], self.thermal.ambient)

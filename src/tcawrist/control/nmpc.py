@@ -254,7 +254,8 @@ class NmpcController:
         if cfg.estimator is EstimatorKind.ADAPTIVE and self.ocp.set_thermal_scales(
                 self.estimator.conductance_scale, self.estimator.thermal_mass_scale):
             self.qp.set_constant(self.ocp.G, self._lbx, self._ubx)
-        z_meas = top_view(*measurement)
+        th_m, ph_m = float(measurement[0]), float(measurement[1])
+        z_meas = np.array([th_m * math.cos(ph_m), th_m * math.sin(ph_m)])
         z_model = self.ocp.top_view_of(T)
         offset = getattr(self.estimator, "output_offset", None)
         offset = np.zeros(2) if offset is None else np.asarray(offset, float)

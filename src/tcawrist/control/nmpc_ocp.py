@@ -203,7 +203,7 @@ class CondensedOcp:
         z, C = self.static(T)
         z = z + bias
         e = self.w * (z - ref)  # (p, 2)
-        Jz = np.einsum("kij,kjn->kin", C, self.G3).reshape(2 * self.p, 3 * self.N)
+        Jz = np.matmul(C, self.G3).reshape(2 * self.p, 3 * self.N)
         J = self._w_rows[:, None] * Jz
         r0 = e.ravel() - J @ Uf
         H = 2 * (J.T @ J) + self.H_rs
