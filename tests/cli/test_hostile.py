@@ -325,7 +325,7 @@ def sandbox(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
 RUNNER = typer.testing.CliRunner()
 
 
-def _check(root: Path, cmd: Command, argv: list[str]) -> None:
+def _check(root: Path, cmd: Command, argv: list[str]) -> int:
     before = _snapshot(root)
     res = RUNNER.invoke(app, argv)
     out = res.output
@@ -346,6 +346,7 @@ def _check(root: Path, cmd: Command, argv: list[str]) -> None:
         changed = [k for k, v in before.items() if after.get(k) != v]
         assert not changed, (argv, changed, out[-1000:])
         _restore(root, before)
+    return res.exit_code
 
 
 def _argv(cmd: Command) -> st.SearchStrategy[list[str]]:
@@ -366,15 +367,29 @@ def _unshadowed(options: list[list[str]], mistakes: list[list[str]]) -> list[lis
     return [o for o in options if o[0] not in names]
 
 
+#: Cases run and exit codes seen, per command (``pytest -s`` prints them).
+CASES: dict[str, dict[int, int]] = {}
+
+
 def _run_property(sandbox: Path, cmd: Command, n: int) -> None:
+    seen: dict[int, int] = {}
+    lines: set[tuple[str, ...]] = set()
+
     @settings(max_examples=n, deadline=None, derandomize=True, database=None,
               suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
                                      HealthCheck.filter_too_much])
     @given(_argv(cmd))
     def prop(argv: list[str]) -> None:
-        _check(sandbox, cmd, argv)
+        code = _check(sandbox, cmd, argv)
+        seen[code] = seen.get(code, 0) + 1
+        lines.add(tuple(argv))
 
     prop()
+    CASES[cmd.name] = seen
+    print(f"{cmd.name}: {sum(seen.values())} cases, {len(lines)} distinct command lines, "
+          f"exit codes {dict(sorted(seen.items()))}")
+    # the generator really varies: most drawn command lines differ
+    assert len(lines) >= 0.8 * n, (len(lines), n)
 
 
 _IDS: Callable[[Command], str] = lambda c: c.name.replace(" ", "-")  # noqa: E731
