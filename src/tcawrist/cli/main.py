@@ -240,21 +240,20 @@ def simulate(
     typer.echo(f"wrote {log_path} and {png_path}")
 
 
-def _register_optional() -> None:
-    """Attach commands from modules that register themselves (show, track, rig, ...)."""
-    for mod in ("tcawrist.cli.show", "tcawrist.cli.track", "tcawrist.cli.audit",
-                "tcawrist.cli.identify", "tcawrist.cli.rig", "tcawrist.cli.reproduce",
-                "tcawrist.cli.sweep"):
-        try:
-            module = importlib.import_module(mod)
-        except ModuleNotFoundError as exc:
-            if exc.name != mod:
-                raise
-            continue
-        module.register(app)
+#: The command modules; each has ``register(app)`` and imports its heavy dependencies only
+#: inside its commands, so ``tcawrist --help`` stays instant.
+COMMAND_MODULES = ("tcawrist.cli.show", "tcawrist.cli.track", "tcawrist.cli.audit",
+                   "tcawrist.cli.identify", "tcawrist.cli.rig", "tcawrist.cli.reproduce",
+                   "tcawrist.cli.sweep", "tcawrist.cli.arm")
 
 
-_register_optional()
+def _register_commands() -> None:
+    """Attach every command module (an import error is a bug and is not hidden)."""
+    for mod in COMMAND_MODULES:
+        importlib.import_module(mod).register(app)
+
+
+_register_commands()
 
 
 def main() -> None:

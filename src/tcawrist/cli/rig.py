@@ -383,6 +383,9 @@ def make_app() -> typer.Typer:
         thermal_memory: Annotated[Path | None, typer.Option(
             "--thermal-memory", help="File where the guard remembers the TCA temperatures "
             "between runs (default: one per port in the cache folder).")] = None,
+        live_view: Annotated[bool, typer.Option(
+            "--live", help="Show the live view in a window (drawn in its own process: the "
+            "loop only queues rows).")] = False,
     ) -> None:
         """Run a controller on the rig; write a crash-safe CSV log, metrics JSON and PNG."""
         import json
@@ -493,6 +496,15 @@ def make_app() -> typer.Typer:
                         "calibration": str(calibration) if calibration else None,
                         "time_scale": speed, "device_clock_ratio": clock}
                 memory = ThermalMemory(thermal_memory or _memory_path(port))
+                extra: list[Any] = []
+                if live_view:
+                    from tcawrist.viz.live import LiveWindow, display_available
+
+                    if not display_available():
+                        _fail("--live: no display; replay the run log with tcawrist show "
+                              "--log LOG --replay")
+                    extra.append(LiveWindow(t_max_C=mp.supply.max_temperature_C,
+                                            title=f"tcawrist rig run: {log_path.name}"))
                 try:
                     log_cm = RunLog(log_path, meta=meta)
                 except RunLogExistsError as exc:
@@ -503,7 +515,8 @@ def make_app() -> typer.Typer:
                     # auto-refresh thread would compete for the GIL at the period boundary)
                     status = _StatusLine(live, dt, dur, rate)
                     try:
-                        res = run_closed_loop(ctrl, plant, ref, dur, observers=[log, status],
+                        res = run_closed_loop(ctrl, plant, ref, dur,
+                                              observers=[log, status, *extra],
                                               memory=memory, meta=meta)
                     except (LoopError, ThermalMemoryError) as exc:
                         _fail(str(exc), EXIT_FAULT)
@@ -544,6 +557,9 @@ def make_app() -> typer.Typer:
             console.print(f"[yellow]warning[/]: {end}")
         raise typer.Exit(code)
 
+    from tcawrist.cli.rig_identify import add_commands
+
+    add_commands(rig)
     return rig
 
 

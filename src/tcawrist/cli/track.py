@@ -119,6 +119,10 @@ def register(app: typer.Typer) -> None:
         option: Annotated[list[str], typer.Option(
             "--option", "-o", help="Trajectory option key=value, e.g. radius_deg=4 or "
             "period_s=90; repeat for several.")] = [],  # noqa: B006
+        live: Annotated[bool, typer.Option(
+            "--live", help="Show the live view (top view, theta/phi, temperatures, powers) in "
+            "a window while the run goes; replay later with tcawrist show --log LOG --replay."
+        )] = False,
         skip: Annotated[float, typer.Option(
             "--skip", help="Also report metrics from this many seconds after the lead-in on "
             "(after the start transient); must be inside the run.")] = 0.0,
@@ -234,8 +238,17 @@ def register(app: typer.Typer) -> None:
 
         from tcawrist.cli.progress import progress_callback
 
+        observers = []
+        if live:
+            from tcawrist.viz.live import LiveWindow, display_available
+
+            if not display_available():
+                _fail("--live: no display; replay the log afterwards with "
+                      "tcawrist show --log LOG --replay --gif REPLAY.gif")
+            observers.append(LiveWindow(t_max_C=pp.supply.max_temperature_C,
+                                        title=f"tcawrist track {trajectory}, {kind.value}"))
         with progress_callback("closed loop") as cb:
-            run = scenario.run(on_progress=cb)
+            run = scenario.run(observers=observers, on_progress=cb)
         res, wall = run.result, run.wall_s
         x0 = res.x[0]
         res.meta.update({"method": method, "start": start,
