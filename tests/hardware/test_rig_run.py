@@ -121,7 +121,7 @@ def rig_run(tmp_path: Path, duration: float, *emu_args: str, reconnect_s: float 
     with EmulatorProcess("--speed", str(SPEED), "--trace", tr, *TWIN, *emu_args) as emu:
         with RigLink(port or emu.path) as link:
             plant = RigPlant(link, Calibration(), DT, time_scale=SPEED, reconnect_s=reconnect_s,
-                             stale_s=stale_s)
+                             stale_s=stale_s, device_bound=TWIN_THERM)
             with RunLog(log_path, meta={"test": True}) as log:
                 res = run_rig(_pid(), plant, make_reference("circle"), duration, log=log,
                               on_period=on_period)
@@ -414,7 +414,8 @@ def test_nmpc_over_the_link_matches_the_simulation(tmp_path: Path) -> None:
     tr = tmp_path / "trace.jsonl"
     with EmulatorProcess("--speed", str(SPEED), "--trace", tr, *TWIN) as emu, \
             RigLink(emu.path) as link:
-        rp = RigPlant(link, Calibration(), DT, time_scale=SPEED, stale_s=STALE_S)
+        rp = RigPlant(link, Calibration(), DT, time_scale=SPEED, stale_s=STALE_S,
+                      device_bound=TWIN_THERM)
         res = run_rig(make(), rp, ref, 15.0)
     assert res.completed, res.stop_reason
     assert res.timing.device_clock_ratio == pytest.approx(1.0, abs=0.02), \
@@ -498,8 +499,10 @@ def test_cli_run_refuses_a_speed_the_device_clock_does_not_run_at(tmp_path: Path
 
 
 def test_cli_run_stops_on_the_device_thermal_limit(tmp_path: Path) -> None:
-    """A model that believes the TCAs cool 10x faster lets the controller hold the cap;
-    the emulated firmware's own bound cuts the channel after ~5.3 s and the run stops."""
+    """A model that believes the TCAs cool 10x faster lets the controller hold the cap, and
+    the host is told a device bound 10x more tolerant than the firmware's (a misconfigured
+    --therm): the emulated firmware's own bound cuts the channel after ~5.3 s and the run
+    stops."""
     from tcawrist import params as tp
 
     cold = tp.load("paper").replace(tca={"conductance_W_per_K": 0.235})
@@ -509,7 +512,7 @@ def test_cli_run_stops_on_the_device_thermal_limit(tmp_path: Path) -> None:
     with EmulatorProcess("--speed", "5") as emu:
         r = _rig_cli("run", "--port", emu.path, "--duration", "20", "--speed", "5",
                      "--stale-ms", "500", "--model", str(model), "-o", "radius_deg=80",
-                     "--out", str(out))
+                     "--therm", "lambda_min_W_per_K=0.1645", "--out", str(out))
     flat = " ".join(r.output.split())
     assert r.exit_code == 1, flat
     assert "warning" in flat and "model 'cold'" in flat  # 80° is out of reach
@@ -523,6 +526,28 @@ def test_cli_run_stops_on_the_device_thermal_limit(tmp_path: Path) -> None:
     assert "DeviceThermalLimitError" in summary["stop_reason"]
 
 
+def test_cli_run_keeps_below_the_device_cut_when_the_host_tracks_it(tmp_path: Path) -> None:
+    """The same cold model with the firmware's own worst cases on the host: the host caps
+    the powers before the device must cut, and the run completes."""
+    from tcawrist import params as tp
+
+    cold = tp.load("paper").replace(tca={"conductance_W_per_K": 0.235})
+    model = tmp_path / "cold.toml"
+    model.write_text(tp.to_toml(cold.replace(name="cold")))
+    out = tmp_path / "o"
+    with EmulatorProcess("--speed", "5") as emu:
+        r = _rig_cli("run", "--port", emu.path, "--duration", "12", "--speed", "5",
+                     "--stale-ms", "500", "--model", str(model), "-o", "radius_deg=80",
+                     "--out", str(out))
+    flat = " ".join(r.output.split())
+    assert r.exit_code == 0, flat
+    summary = json.loads((out / "rig_circle_pid_metrics.json").read_text())
+    assert summary["stop_reason"] == "completed"
+    assert summary["device_bound_clips"] > 0
+    raw = np.genfromtxt(out / "rig_circle_pid.csv", delimiter=",", names=True)
+    assert not np.any(raw["faults"].astype(int) & 0x100)  # THERMAL_LIMIT never raised
+
+
 def test_cli_run_says_when_stop_could_not_be_delivered(tmp_path: Path) -> None:
     with EmulatorProcess("--speed", "4", "--die-after", "40", *TWIN) as emu:
         r = _rig_cli("run", "--port", emu.path, "--duration", "80", "--speed", "4",
@@ -531,3 +556,23 @@ def test_cli_run_says_when_stop_could_not_be_delivered(tmp_path: Path) -> None:
     assert r.exit_code == 1, flat
     assert "run ended early" in flat and "could not be delivered" in flat, flat
     assert "acknowledged by the device" not in flat
+
+
+def test_host_tracks_the_device_bound_so_the_device_never_cuts() -> None:
+    """Full power asked for 60 s: the capped powers keep the firmware's bound below its cut."""
+    from tcawrist.hardware.therm import THERM, HostBoundLimiter, ThermalBound
+
+    dt, p_full = 0.1, 7.2
+    host = HostBoundLimiter(3, p_full, dt)
+    device = ThermalBound(3, THERM)
+    sent_total = 0.0
+    for _ in range(600):
+        sent = np.minimum(np.array([7.2, 3.0, 0.0]), host.cap())
+        host.advance(sent)
+        duty = [int(round(p / p_full * 65535)) for p in sent]
+        for _ in range(10):  # the firmware's 10 ms steps over one control period
+            assert device.step(duty) == 0  # never cut
+        sent_total += sent[0] * dt
+    assert device.rise[0] > device.cut_K - 3.0  # ... and the channel is used up to it
+    np.testing.assert_allclose(host.rise, device.rise, atol=0.3)
+    assert sent_total < 7.2 * 60 * 0.5  # full power could not be held

@@ -386,6 +386,10 @@ def make_app() -> typer.Typer:
         live_view: Annotated[bool, typer.Option(
             "--live", help="Show the live view in a window (drawn in its own process: the "
             "loop only queues rows).")] = False,
+        therm: Annotated[list[str], typer.Option(
+            "--therm", help="A worst case the firmware's thermal limit was built with, other "
+            "than its default (key=value as for 'rig emulate --therm'): the host caps each "
+            "channel to keep the device's bound below its cut.")] = [],  # noqa: B006
     ) -> None:
         """Run a controller on the rig; write a crash-safe CSV log, metrics JSON and PNG."""
         import json
@@ -403,7 +407,15 @@ def make_app() -> typer.Typer:
         from tcawrist.hardware.orientation import Calibration, CalibrationError
         from tcawrist.hardware.rig import RigPlant
         from tcawrist.hardware.runlog import RunLog, RunLogExistsError
+        from tcawrist.hardware.therm import THERM
 
+        try:
+            device_bound = {k: float(v) for k, v in parse_options(therm).items()}
+        except ValueError as exc:
+            _fail(str(exc).replace("--option", "--therm"))
+        bad = sorted(set(device_bound) - set(THERM))
+        if bad:
+            _fail(f"--therm: unknown key(s) {', '.join(bad)} (known: {', '.join(THERM)})")
         try:
             kind = ControllerKind.parse(controller)
         except ValueError as exc:
@@ -489,7 +501,8 @@ def make_app() -> typer.Typer:
                     imu = N100Reader(imu_port, imu_baud)
                     imu.open()
                 plant = RigPlant(link, cal, dt, time_scale=speed, stale_s=stale_ms / 1e3,
-                                 reconnect_s=reconnect, imu=imu, model=cmodel)
+                                 reconnect_s=reconnect, imu=imu, model=cmodel,
+                                 device_bound=device_bound)
                 meta = {"port": port, "imu_port": imu_port, "controller": controller,
                         "trajectory": trajectory, "options": opts, "rate_Hz": rate,
                         "duration_s": dur, "model_params": mp.name, "firmware": fw,

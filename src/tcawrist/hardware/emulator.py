@@ -58,9 +58,10 @@ from tcawrist.hardware.orientation import (
     quat_mul,
     quat_to_euler,
 )
+from tcawrist.hardware.therm import PWM_TOP, THERM, TWIN_THERM, ThermalBound, therm_args
 
 __all__ = ["EmulatorConfig", "FirmwareState", "Emulator", "EmulatorProcess", "ThermalBound",
-           "THERM", "TWIN_THERM", "therm_args", "serve"]
+           "THERM", "TWIN_THERM", "PWM_TOP", "therm_args", "serve"]
 
 FIRMWARE_VERSION = (0, 1, 0)
 N_CHANNELS = 12
@@ -72,92 +73,6 @@ MAX_CATCH_UP_TICKS = 25
 #: RK4 substeps per 10 ms tick of the twin.
 RK4_SUBSTEPS = 5
 _LATCHED = 0xFFFF & ~int(proto.FaultFlag.IMU_STALE)
-#: PWM counter top of the firmware (phase-correct PWM, 8 kHz): duty -> OCR = d * TOP / 65535.
-PWM_TOP = 1000
-
-#: The firmware's compiled-in worst cases of the thermal bound (``firmware/src/config.h``:
-#: THERM_LAMBDA_MIN_UW_PER_K, THERM_C_MIN/MAX_MJ_PER_K, THERM_V_MAX_MV, THERM_R_MIN_MOHM,
-#: THERM_T_AMB_MAX_C, THERM_T_MAX_C, THERM_MARGIN_K, THERM_HYST_K, THERM_STEP_MS).
-THERM = {"lambda_min_W_per_K": 0.01645, "c_min_J_per_K": 0.290, "c_max_J_per_K": 1.100,
-         "v_max_V": 12.6, "r_min_ohm": 19.0, "t_amb_max_C": 35.0, "t_max_C": 150.0,
-         "margin_K": 10.0, "hyst_K": 20.0, "step_s": 0.010}
-
-#: The worst cases a firmware built for the digital twin would carry (``twin`` preset: C
-#: 0.824 J/K x 0.97..1.03, lambda 0.0235 W/K x 0.96..1.05, each 5 % on the unsafe side):
-#: ``rig emulate --therm c_min_J_per_K=0.76 ...``, for runs that are compared with a
-#: simulation of the twin (the defaults cut a channel held at 80 % after 5.3 s).
-TWIN_THERM = {"c_min_J_per_K": 0.76, "c_max_J_per_K": 0.89, "lambda_min_W_per_K": 0.0214}
-
-
-def therm_args(values: dict[str, float]) -> list[str]:
-    """``rig emulate`` options for thermal-bound worst cases (``["--therm", "k=v", ...]``)."""
-    return [a for k, v in values.items() for a in ("--therm", f"{k}={v:g}")]
-
-
-class ThermalBound:
-    """The firmware's per-channel worst-case temperature bound (``therm.c``), in floats.
-
-    ``rise`` is the bound above the highest ambient (K). Each 10 ms step heats it toward
-    the steady rise of the step's peak duty with the lowest thermal mass, or cools it with
-    the highest, always with the lowest conductance, the highest voltage and the lowest
-    resistance (exact exponential step; the firmware's integer version errs hot by < 0.25 K).
-
-    Parameters
-    ----------
-    n
-        Channels.
-    constants
-        Worst cases (default :data:`THERM`).
-    """
-
-    def __init__(self, n: int, constants: dict[str, float] | None = None) -> None:
-        c = dict(THERM if constants is None else constants)
-        self.n = n
-        lam = c["lambda_min_W_per_K"]
-        self.ss_full_K = c["v_max_V"] ** 2 / c["r_min_ohm"] / lam
-        self.a_heat = 1.0 - math.exp(-lam * c["step_s"] / c["c_min_J_per_K"])
-        self.a_cool = 1.0 - math.exp(-lam * c["step_s"] / c["c_max_J_per_K"])
-        self.cut_K = c["t_max_C"] - c["margin_K"] - c["t_amb_max_C"]
-        self.rearm_K = self.cut_K - c["hyst_K"]
-        self.t_amb_max_C = c["t_amb_max_C"]
-        self.step_s = c["step_s"]
-        self.rise = [0.0] * n
-        self.held = 0
-
-    @staticmethod
-    def ocr(duty: int) -> int:
-        """The firmware's OCR of a duty (rounded as in ``apply()``)."""
-        return (int(duty) * PWM_TOP + 32767) // 65535
-
-    def step(self, peak_duty: list[int]) -> int:
-        """Advance one step with each channel's peak duty; returns the newly cut channels."""
-        cut = 0
-        for i in range(self.n):
-            ss = min(self.ocr(peak_duty[i]), PWM_TOP) / PWM_TOP * self.ss_full_K
-            r = self.rise[i]
-            r = r + (ss - r) * (self.a_heat if r < ss else self.a_cool)
-            self.rise[i] = r
-            bit = 1 << i
-            if r >= self.cut_K:
-                if not self.held & bit:
-                    cut |= bit
-                self.held |= bit
-            elif self.held & bit and r < self.rearm_K:
-                self.held &= ~bit
-        return cut
-
-    def temperature_C(self, ch: int) -> float:
-        """The bound of channel ``ch`` (°C)."""
-        return self.t_amb_max_C + self.rise[ch]
-
-    def cut_time_s(self, duty: int) -> float:
-        """Closed-form time from a cold bound to the cut at a constant duty (inf: never)."""
-        ss = min(self.ocr(duty), PWM_TOP) / PWM_TOP * self.ss_full_K
-        if ss <= self.cut_K:
-            return math.inf
-        tau = -self.step_s / math.log(1.0 - self.a_heat)
-        return -tau * math.log(1.0 - self.cut_K / ss)
-
 
 @dataclass(frozen=True)
 class EmulatorConfig:

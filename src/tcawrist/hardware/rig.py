@@ -27,6 +27,7 @@ import numpy as np
 from tcawrist.hardware import protocol as proto
 from tcawrist.hardware.link import LinkLostError, N100Reader, RigError, RigLink
 from tcawrist.hardware.orientation import Calibration
+from tcawrist.hardware.therm import HostBoundLimiter
 from tcawrist.interfaces import PlantError, PlantSpec
 
 __all__ = [
@@ -141,6 +142,13 @@ class RigPlant:
         tighter period.
     model
         Optional model (its parameters build the default thermal guard).
+    device_bound
+        Worst cases of the device's thermal bound (``tcawrist.hardware.therm.THERM`` keys;
+        default: the firmware's compiled-in ones): :meth:`apply` caps each channel so that
+        the bound the device keeps stays below its cut (:class:`HostBoundLimiter`); the
+        capped powers are what the loop sees as applied.
+    track_device_bound
+        Track that bound (False: the device may cut a channel, which ends the run).
 
     Attributes
     ----------
@@ -155,7 +163,8 @@ class RigPlant:
     def __init__(self, link: RigLink, calibration: Calibration, dt: float, *,
                  time_scale: float = 1.0, stale_s: float = 0.1, reconnect_s: float = 3.0,
                  imu: N100Reader | None = None, spin_s: float = 0.001,
-                 model: Any = None) -> None:
+                 model: Any = None, device_bound: dict[str, float] | None = None,
+                 track_device_bound: bool = True) -> None:
         if not dt > 0:
             raise ValueError(f"RigPlant: dt must be > 0 s, got {dt}")
         if not (math.isfinite(time_scale) and time_scale > 0):
@@ -171,6 +180,10 @@ class RigPlant:
         self.spec = PlantSpec(dt=self.dt, n_modules=1, n_channels=3,
                               max_power_W=np.asarray(link.max_power_W, float),
                               realtime=True)
+        #: the device's thermal bound tracked on the host (None: not tracked)
+        self.bound = (HostBoundLimiter(3, np.asarray(link.config.max_power_W, float), self.dt,
+                                       device_bound) if track_device_bound else None)
+        self.bound_clips = 0
         self.t = 0.0
         self.k = 0
         self.commanded_W = np.zeros(3)
@@ -272,11 +285,19 @@ class RigPlant:
             The port is gone and did not come back within ``reconnect_s``.
         """
         self._ensure_link()
+        u = np.asarray(u, float)
+        if self.bound is not None:  # stay below the device's own thermal cut
+            cap = self.bound.cap()
+            if np.any(u > cap + 1e-12):
+                self.bound_clips += int(np.sum(u > cap + 1e-12))
+                u = np.minimum(u, cap)
         try:
             self.commanded_W = self.link.set_powers(u)
         except LinkLostError:
             self._ensure_link()  # reconnect (or raise) and resend once
             self.commanded_W = self.link.set_powers(u)
+        if self.bound is not None:
+            self.bound.advance(self.commanded_W)
         return self.commanded_W.copy()
 
     def advance(self) -> np.ndarray:
@@ -312,7 +333,7 @@ class RigPlant:
     def diagnostics(self) -> dict[str, Any]:
         """Timing, link counters and events of the run so far (JSON-ready)."""
         s = self.link.stats
-        return {"timing": self.timing().to_dict(),
+        return {"timing": self.timing().to_dict(), "device_bound_clips": self.bound_clips,
                 "link": {"telemetry": s.telemetry, "frames_lost": s.frames_lost,
                          "frames_rejected": s.frames_rejected, "naks": s.naks,
                          "nak_codes": s.nak_codes, "reboots": s.reboots,
