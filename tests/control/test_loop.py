@@ -203,7 +203,7 @@ def test_cli_track_defaults_are_the_headline_comparison(app):
     from tcawrist.experiments.scenario import ControllerKind
     from tcawrist.experiments.tracking import track_options
 
-    assert ControllerKind.parse("nmpc") is ControllerKind.NMPC_EKF
+    assert ControllerKind.parse("nmpc") is ControllerKind.NMPC_ADAPTIVE
     assert dict(track_options("calibrated", "circle")) == {"radius_deg": 20.0,
                                                            "period_s": 60.0}
 
@@ -213,12 +213,12 @@ def test_cli_track_names_model_plant_and_controller(app, tmp_path):
                                    "--method", "rk4", "--out", str(tmp_path)])
     assert res.exit_code == 0, res.output
     flat = " ".join(res.output.split())
-    assert "controller nmpc-ekf (estimator: EKF" in flat
+    assert "controller nmpc-adaptive (estimator: adaptive EKF" in flat
     assert "model calibrated, plant calibrated+twin" in flat
     assert "after a 0.5 s lead-in (excluded from the metrics)" in flat
     assert "radius_deg=20, period_s=60" in flat
     js = json.loads((tmp_path / "track_circle_nmpc_metrics.json").read_text())
-    assert (js["controller"], js["model"], js["plant"]) == ("nmpc-ekf", "calibrated",
+    assert (js["controller"], js["model"], js["plant"]) == ("nmpc-adaptive", "calibrated",
                                                             "calibrated+twin")
     assert "EKF" in js["estimator"] and js["meta"]["plant_params"] == "calibrated+twin"
 

@@ -96,9 +96,9 @@ def test_ids_are_hashes_of_the_resolved_scenario() -> None:
     again = expand(spec)
     assert [c.id for c in again.cases] == [c.id for c in study.cases]
     assert all(len(c.id) == 16 for c in study.cases)
-    assert study.cases[0].payload.controller.value == "nmpc-ekf"
+    assert study.cases[0].payload.controller.value == "nmpc-adaptive"  # the alias "nmpc"
     other = expand(parse_spec('[base]\ntrajectory_options = { radius_deg = 10.5 }\n'
-                              '[grid]\ncontroller = ["nmpc-ekf"]\n'))
+                              '[grid]\ncontroller = ["nmpc-adaptive"]\n'))
     assert other.cases[0].id != study.cases[0].id
     assert study.find(study.cases[1].id[:6]) == study.cases[1]
     with pytest.raises(KeyError, match="no case"):

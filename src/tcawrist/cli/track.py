@@ -85,8 +85,9 @@ def register(app: typer.Typer) -> None:
         trajectory: Annotated[str, typer.Option(
             "--trajectory", help="circle, square, star, steps, sweep or bandwidth.")] = "circle",
         controller: Annotated[str, typer.Option(
-            "--controller", help="nmpc (alias of nmpc-ekf, the best NMPC: temperature EKF), "
-            "nmpc-paper (the paper's NMPC: open-loop temperature) or pid-paper (alias pid).")
+            "--controller", help="nmpc (alias of nmpc-adaptive, the best NMPC: it learns the "
+            "rig's thermal gain and time constant), nmpc-ekf, nmpc-paper (the paper's NMPC: "
+            "open-loop temperature), pid-tuned or pid-paper (alias pid).")
         ] = "nmpc",
         duration: Annotated[float | None, typer.Option(
             "--duration", help="Simulated time after the lead-in in s (default: the "

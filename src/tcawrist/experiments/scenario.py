@@ -71,7 +71,7 @@ class ControllerKind(StrEnum):
 
 #: Short names: ``pid`` is the paper's PID; ``nmpc`` the best NMPC we have.
 ALIASES: dict[str, ControllerKind] = {"pid": ControllerKind.PID_PAPER,
-                                      "nmpc": ControllerKind.NMPC_EKF}
+                                      "nmpc": ControllerKind.NMPC_ADAPTIVE}
 
 
 class Start(StrEnum):
