@@ -164,3 +164,18 @@ def test_replay_rejects_bad_options(app, tmp_path, monkeypatch, headless, args, 
     for name in names:
         assert name in res.output
     assert not list(tmp_path.glob("*.gif")) and not list(tmp_path.glob("*.png"))
+
+
+def test_show_never_replaces_an_image_without_overwrite(tmp_path) -> None:  # noqa: ANN001
+    from typer.testing import CliRunner
+
+    from tcawrist.cli.main import app
+
+    target = tmp_path / "pose.png"
+    target.write_bytes(b"keep me")
+    r = CliRunner().invoke(app, ["show", "--theta", "10", "--out", str(target)])
+    assert r.exit_code == 2 and "--overwrite" in r.output
+    assert target.read_bytes() == b"keep me"
+    r = CliRunner().invoke(app, ["show", "--theta", "10", "--out", str(target), "--overwrite"])
+    assert r.exit_code == 0, r.output
+    assert target.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

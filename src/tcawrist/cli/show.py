@@ -53,10 +53,23 @@ def show(
     speed: Annotated[float, typer.Option(
         "--speed", help="With --replay in a window: run seconds per wall-clock second.")
     ] = 10.0,
+    overwrite: Annotated[bool, typer.Option(
+        "--overwrite", help="Replace an existing image or GIF.")] = False,
 ) -> None:
     """Draw the wrist at a pose (--theta/--phi in degrees), animate a logged run (--log), or
     replay it through the live view (--log ... --replay)."""
     from tcawrist import params as params_mod
+    from tcawrist.cli.outputs import OutputError, check_outputs
+
+    targets = [(t, o) for t, o in ((out, "--out"), (gif, "--gif")) if t is not None]
+    if log is None and not replay and out is None:
+        targets.append((Path("wrist.png"), "--out"))
+    if log is not None and not replay and gif is None:
+        targets.append((log.with_suffix(".gif"), "--gif"))
+    try:  # existing outputs are never replaced without --overwrite; the log is never one
+        check_outputs(targets, overwrite=overwrite, inputs=[log] if log is not None else [])
+    except OutputError as exc:
+        _fail(str(exc))
 
     if replay:
         _replay(log, gif, out, theta, phi, fps, max_frames, speed, params)
@@ -124,7 +137,11 @@ def show(
     if lo < 0.0 or hi >= 180.0:
         _fail(f"--log: {log} has theta from {lo:g}° to {hi:g}°, outside [0, 180)°")
     n = len(frame_indices(len(result.t), max_frames))
-    written = animate_log(p, result, target, fps=fps, max_frames=max_frames)
+    from tcawrist.cli.progress import progress_callback
+
+    with progress_callback("rendering", unit="frames", enabled=n > 20) as cb:
+        written = animate_log(p, result, target, fps=fps, max_frames=max_frames,
+                              on_progress=cb)
     typer.echo(f"wrote {written} ({n} frames of {len(result.t)} samples, "
                f"t = {result.t[0]:g}-{result.t[-1]:g} s)")
 
