@@ -11,6 +11,7 @@ Use :func:`load` with a preset name (``"paper"``, ``"twin"``, see :func:`presets
 from __future__ import annotations
 
 import dataclasses
+import enum
 import math
 import tomllib
 from collections.abc import Callable, Mapping
@@ -27,6 +28,8 @@ __all__ = [
     "EnvironmentParams",
     "SupplyParams",
     "TwinEffects",
+    "FanPlacement",
+    "FanParams",
     "WristParams",
     "load",
     "loads",
@@ -224,6 +227,61 @@ class TwinEffects:
         return self == TwinEffects()
 
 
+class FanPlacement(enum.Enum):
+    """Where the cooling fans sit: one per channel (TCA side) or one for all three."""
+
+    PER_TCA = "per_tca"
+    SHARED = "shared"
+
+
+def _fan_gain(v: float) -> str | None:
+    if v < 0:
+        return "must be >= 0"
+    return None if v <= 20.0 else ("must be <= 20 (a fan multiplies the still-air "
+                                   "conductance by at most ~20; docs/fans.md)")
+
+
+def _fan_exponent(v: float) -> str | None:
+    return None if 0.1 <= v <= 1.5 else (
+        "must be in [0.1, 1.5] (forced convection over a cylinder: Nu ~ Re^m, m ~ 0.5)")
+
+
+#: Accepted electrical power of one fan at full duty (W).
+FAN_POWER_RANGE_W = (0.0, 50.0)
+
+
+def _fan_power(v: float) -> str | None:
+    lo, hi = FAN_POWER_RANGE_W
+    return None if lo <= v <= hi else f"must be in [{lo:g}, {hi:g}] W"
+
+
+@dataclass(frozen=True)
+class FanParams:
+    """Cooling fans as control inputs (optional ``[fan]`` section; docs/fans.md).
+
+    Forced convection raises each channel's conductance to ``lambda_0 (1 + g(s))`` with
+    ``g(s) = max_gain * s**exponent``, where ``s`` in [0, 1] is the fan speed, which follows
+    the PWM command ``v`` with a first-order lag of ``spin_up_s``. Without the section a
+    parameter set has no fans (``WristParams.fan is None``).
+    """
+
+    placement: FanPlacement = _popt("placement", FanPlacement.PER_TCA, kind=FanPlacement,
+                                    doc="per_tca (one fan per channel) or shared (one fan)")
+    max_gain: float = _popt("max_gain", 0.7, check=_fan_gain,
+                            doc="g_max: relative conductance increase at full duty")
+    exponent: float = _popt("exponent", 0.5, check=_fan_exponent,
+                            doc="m in g = g_max v^m (Nu ~ Re^m, air speed ~ duty)")
+    spin_up_s: float = _popt("spin_up_s", 0.5, check=_non_negative,
+                             doc="first-order time constant of the fan speed")
+    power_W: float = _popt("power_W", 1.0, check=_fan_power,
+                           doc="electrical power of one fan at full duty")
+
+    @property
+    def count(self) -> int:
+        """Number of fans: 3 (one per channel) or 1 (shared)."""
+        return 3 if self.placement is FanPlacement.PER_TCA else 1
+
+
 _SECTIONS: dict[str, type] = {
     "tca": TcaParams,
     "geometry": GeometryParams,
@@ -247,6 +305,7 @@ class WristParams:
     supply: SupplyParams = field(default_factory=SupplyParams)
     twin: TwinEffects = field(default_factory=TwinEffects)
     description: str = ""
+    fan: FanParams | None = None
 
     def __post_init__(self) -> None:
         g = self.geometry
@@ -330,6 +389,11 @@ def _convert(section: str, f: dataclasses.Field, raw: Any) -> Any:
                 raise ParameterError(f"{key}: must be finite, got {x!r}")
             vals.append(float(x) * scale)
         value: Any = tuple(vals)
+    elif isinstance(kind, type) and issubclass(kind, enum.Enum):
+        known = [m.value for m in kind]
+        if raw not in known:
+            raise ParameterError(f"{key}: expected one of {known}, got {raw!r}")
+        value = kind(raw)
     elif kind is int:
         if isinstance(raw, bool) or not isinstance(raw, int):
             raise ParameterError(f"{key}: expected an integer, got {raw!r}")
@@ -366,7 +430,7 @@ def _section(name: str, cls: type, table: Any) -> Any:
 
 def from_dict(data: Mapping[str, Any], name: str = "custom") -> WristParams:
     """Build a validated :class:`WristParams` from a parsed TOML mapping."""
-    top = {"name", "description", *_SECTIONS}
+    top = {"name", "description", "fan", *_SECTIONS}
     unknown = sorted(set(data) - top)
     if unknown:
         raise ParameterError(f"{unknown[0]}: unknown key (known: {', '.join(sorted(top))})")
@@ -382,7 +446,8 @@ def from_dict(data: Mapping[str, Any], name: str = "custom") -> WristParams:
     desc = data.get("description", "")
     if not isinstance(pname, str) or not isinstance(desc, str):
         raise ParameterError("name/description: expected strings")
-    p = WristParams(name=pname, description=desc, **sections)
+    fan = _section("fan", FanParams, data["fan"]) if "fan" in data else None
+    p = WristParams(name=pname, description=desc, fan=fan, **sections)
     check_consistency(p)
     return p
 
@@ -541,6 +606,12 @@ def to_toml(p: WristParams) -> str:
             elif not isinstance(v, int) or isinstance(v, bool):
                 v = v / s
             lines.append(f"{f.metadata['toml']} = {_fmt(v)}")
+    if p.fan is not None:
+        lines.append("\n[fan]")
+        for f in dataclasses.fields(p.fan):
+            v = getattr(p.fan, f.name)
+            lines.append(f"{f.metadata['toml']} = " + (
+                _quote(v.value) if isinstance(v, enum.Enum) else _fmt(v / f.metadata["scale"])))
     return "\n".join(lines) + "\n"
 
 
@@ -559,5 +630,11 @@ def describe(p: WristParams) -> list[tuple[str, str, str, str]]:
             fv = tuple(x / s for x in v) if isinstance(v, tuple) else (
                 v if isinstance(v, int) else v / s)
             rows.append((f"{sec}.{f.metadata['toml']}", _fmt(fv), f"{f.name} = {_fmt(v)}",
+                         f.metadata["doc"]))
+    if p.fan is not None:
+        for f in dataclasses.fields(p.fan):
+            v = getattr(p.fan, f.name)
+            txt = v.value if isinstance(v, enum.Enum) else _fmt(v)
+            rows.append((f"fan.{f.metadata['toml']}", txt, f"{f.name} = {txt}",
                          f.metadata["doc"]))
     return rows
