@@ -95,6 +95,36 @@ class ThermalStep:
         return self.ambient + a * (np.asarray(T, float) - self.ambient) + (1.0 - a) / (
             scale * self.lam) * np.asarray(P, float)
 
+    def decay_with(self, multiplier: Any) -> np.ndarray:
+        """Decay per step ``exp(-h m_i lambda_i / C_th,i)`` with per-channel conductance
+        multipliers ``m_i`` (a fan: ``m = 1 + g(v)``, :mod:`tcawrist.model.fan`)."""
+        m = np.broadcast_to(np.asarray(multiplier, float), self.lam.shape)
+        return np.exp(-self.h * m * self.lam / self.c_th)
+
+    def step_with(self, T: Any, P: Any, multiplier: Any) -> np.ndarray:
+        """:meth:`step` with a conductance multiplier per channel, held over the step.
+
+        The exact ZOH step of Eq. (1) with ``lambda_i -> m_i lambda_i``::
+
+            T+ - T_amb = a_i (T - T_amb) + (1 - a_i) P / (m_i lambda_i),
+            a_i = exp(-h m_i lambda_i / C_th,i)
+
+        With every ``m_i = 1`` (fans off) it equals :meth:`step` bit for bit.
+
+        Parameters
+        ----------
+        T : array_like (n,)
+            Temperatures now (°C).
+        P : array_like (n,)
+            Powers held over the step (W).
+        multiplier : array_like (n,) or float
+            ``m_i >= 1`` for added cooling; any ``m_i > 0`` is accepted.
+        """
+        m = np.broadcast_to(np.asarray(multiplier, float), self.lam.shape)
+        a = self.decay_with(m)
+        return self.ambient + a * (np.asarray(T, float) - self.ambient) + (1.0 - a) / (
+            m * self.lam) * np.asarray(P, float)
+
     def step_sym(self, T: ca.SX, P: ca.SX) -> ca.SX:
         """:meth:`step` on CasADi symbols (nominal constants folded in)."""
         return self.ambient + ca.DM(self.a) * (T - self.ambient) + ca.DM(self.b) * P

@@ -1,0 +1,203 @@
+"""Cooling fans as control inputs: forced convection on a TCA (docs/fans.md).
+
+A fan blowing over a TCA raises its conductance from the still-air ``lambda_0`` to
+
+    lambda = lambda_0 (1 + g(s)),    g(s) = g_max s^m,    0 <= s <= 1,
+
+where ``s`` is the fan speed as a fraction of full speed. The power law is that of forced
+convection over a thin cylinder in cross-flow (Hilpert, Churchill-Bernstein):
+``Nu ~ Re^m`` with ``m ~ 0.47-0.5`` at the Reynolds numbers of a 1-2 mm TCA in 1-5 m/s of
+air, and the air speed proportional to the fan speed. The fan speed follows the PWM duty
+``v`` with a first-order spin-up lag ``tau ds/dt = v - s`` and its electrical power follows
+the fan affinity law, ``P_fan = P_fan,max v^3``.
+
+Everything here is pure numpy on the per-channel thermal law of
+:class:`~tcawrist.model.thermal.ThermalStep`: the fan only sets the conductance multiplier
+``1 + g(s)`` of :meth:`ThermalStep.step_with`. The Lagrangian model and the simulator's
+compiled functions do not see fans yet.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from tcawrist.model.thermal import ThermalStep
+from tcawrist.params import FanParams, FanPlacement
+
+__all__ = ["FanModel", "FanThermalRun", "simulate_thermal"]
+
+#: Number of channels (TCA sides) of the wrist.
+N_CHANNELS = 3
+
+
+@dataclass(frozen=True)
+class FanModel:
+    """Fan gain law, spin-up lag and electrical power (SI units).
+
+    Attributes
+    ----------
+    max_gain : float
+        ``g_max``: relative conductance increase at full speed (``lambda = lambda_0 (1 + g_max)``).
+    exponent : float
+        ``m`` of ``g(s) = g_max s^m``.
+    spin_up_s : float
+        Time constant of the fan speed (s); 0 means the speed follows the command at once.
+    power_W : float
+        Electrical power of one fan at full duty (W).
+    placement : FanPlacement
+        One fan per channel (commands of shape (3,)) or one shared fan (shape (1,)).
+    """
+
+    max_gain: float
+    exponent: float
+    spin_up_s: float
+    power_W: float
+    placement: FanPlacement = FanPlacement.PER_TCA
+
+    @classmethod
+    def of(cls, fan: FanParams | Any) -> FanModel | None:
+        """The fan model of a ``[fan]`` section, or of a parameter set (None if it has no fans)."""
+        if not isinstance(fan, FanParams):
+            fan = getattr(fan, "fan", None)
+            if fan is None:
+                return None
+        return cls(fan.max_gain, fan.exponent, fan.spin_up_s, fan.power_W, fan.placement)
+
+    @property
+    def count(self) -> int:
+        """Number of fans (independent commands)."""
+        return N_CHANNELS if self.placement is FanPlacement.PER_TCA else 1
+
+    def channels(self, v: Any) -> np.ndarray:
+        """Per-channel values (3,) of fan quantities given per fan (``count``,) or as a scalar."""
+        arr = np.asarray(v, float)
+        if arr.ndim == 0:
+            return np.full(N_CHANNELS, float(arr))
+        if arr.shape[-1] == self.count:
+            return np.repeat(arr, N_CHANNELS, axis=-1) if self.count == 1 else arr.copy()
+        raise ValueError(f"FanModel: expected {self.count} fan value(s) per step, got shape "
+                         f"{arr.shape}")
+
+    def gain(self, s: Any) -> np.ndarray:
+        """``g(s) = g_max s^m`` (dimensionless) at fan speeds ``s`` clipped to [0, 1]."""
+        return self.max_gain * np.clip(np.asarray(s, float), 0.0, 1.0) ** self.exponent
+
+    def multiplier(self, s: Any) -> np.ndarray:
+        """Conductance multiplier ``1 + g(s)``; exactly 1.0 at ``s = 0``."""
+        return 1.0 + self.gain(s)
+
+    def conductance(self, lam0: Any, s: Any) -> np.ndarray:
+        """``lambda = lambda_0 (1 + g(s))`` (W/K) per channel; ``s`` per fan or a scalar."""
+        return np.asarray(lam0, float) * self.multiplier(self.channels(s))
+
+    def speed_step(self, s: Any, v: Any, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """Exact ZOH step of the spin-up lag under the command ``v`` held for ``h`` seconds.
+
+        Returns
+        -------
+        s_next, s_mean : ndarray
+            Speed at the end of the step and its mean over the step (both in [0, 1] for
+            ``s, v`` in [0, 1]).
+        """
+        s = np.asarray(s, float)
+        v = np.clip(np.asarray(v, float), 0.0, 1.0)
+        if self.spin_up_s <= 0.0:
+            return v.copy(), v.copy()
+        r = h / self.spin_up_s
+        e = math.exp(-r)
+        s_next = v + (s - v) * e
+        s_mean = v + (s - v) * (-math.expm1(-r)) / r
+        return s_next, s_mean
+
+    def electrical_power(self, v: Any) -> np.ndarray:
+        """Electrical power (W) of each fan at duty ``v`` (affinity law, ``P_max v^3``)."""
+        return self.power_W * np.clip(np.asarray(v, float), 0.0, 1.0) ** 3
+
+    @property
+    def max_multiplier(self) -> float:
+        """``1 + g_max``: the conductance multiplier at full speed."""
+        return 1.0 + self.max_gain
+
+
+@dataclass(frozen=True)
+class FanThermalRun:
+    """Open-loop thermal run with fans, sampled at the step instants.
+
+    Attributes
+    ----------
+    t : ndarray (K+1,)
+        Time (s).
+    T : ndarray (K+1, 3)
+        TCA temperatures (°C).
+    speed : ndarray (K+1, count)
+        Fan speeds (fraction of full speed).
+    conductance : ndarray (K, 3)
+        Conductance held over each step (W/K).
+    fan_power : ndarray (K, count)
+        Electrical fan power over each step (W).
+    """
+
+    t: np.ndarray
+    T: np.ndarray
+    speed: np.ndarray
+    conductance: np.ndarray
+    fan_power: np.ndarray
+
+
+def simulate_thermal(step: ThermalStep, fan: FanModel | None, P: Any, v: Any | None,
+                     T0: Any, s0: Any = 0.0) -> FanThermalRun:
+    """Open-loop temperatures under heater powers and fan commands, both held per step.
+
+    Over each step the fan speed follows its exact first-order response; the conductance
+    multiplier is ``1 + g`` of the speed's mean over the step, held over the step in the
+    exact ZOH step of Eq. (1) (:meth:`ThermalStep.step_with`). With no fan, or zero
+    commands from rest, every step equals :meth:`ThermalStep.step` bit for bit.
+
+    Parameters
+    ----------
+    step : ThermalStep
+        Per-channel thermal constants and the step ``h``.
+    fan : FanModel or None
+        The fans; None for none (``v`` is then ignored).
+    P : array_like (K, 3)
+        Heater powers (W).
+    v : array_like (K, count) or (K,) or None
+        Fan duties in [0, 1]; a 1-D array gives one shared value per step.
+    T0 : array_like (3,)
+        Initial temperatures (°C).
+    s0 : array_like (count,) or float
+        Initial fan speeds.
+    """
+    P = np.atleast_2d(np.asarray(P, float))
+    K = P.shape[0]
+    n_fan = fan.count if fan is not None else 0
+    if fan is not None and v is not None:
+        V = np.asarray(v, float)
+        V = V.reshape(K, -1) if V.ndim == 1 else V
+        if V.shape[1] == 1 and n_fan > 1:
+            V = np.repeat(V, n_fan, axis=1)
+        if V.shape != (K, n_fan):
+            raise ValueError(f"simulate_thermal: fan commands of shape {V.shape}, expected "
+                             f"({K}, {n_fan})")
+    else:
+        V = np.zeros((K, n_fan))
+    T = np.empty((K + 1, N_CHANNELS))
+    S = np.empty((K + 1, n_fan))
+    lam = np.empty((K, N_CHANNELS))
+    T[0] = np.asarray(T0, float)
+    S[0] = np.broadcast_to(np.asarray(s0, float), (n_fan,))
+    for k in range(K):
+        if fan is None:
+            T[k + 1] = step.step(T[k], P[k])
+            lam[k] = step.lam
+            continue
+        S[k + 1], s_mean = fan.speed_step(S[k], V[k], step.h)
+        m = fan.multiplier(fan.channels(s_mean))
+        T[k + 1] = step.step_with(T[k], P[k], m)
+        lam[k] = m * step.lam
+    fp = fan.electrical_power(V) if fan is not None else V
+    return FanThermalRun(step.h * np.arange(K + 1), T, S, lam, fp)
