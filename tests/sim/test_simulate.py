@@ -127,3 +127,19 @@ def test_bad_logs_are_named(tmp_path: Path, text: str, message: str) -> None:
 def test_result_rejects_inconsistent_shapes() -> None:
     with pytest.raises(ValueError, match="inconsistent shapes"):
         SimResult(np.zeros(3), np.zeros((3, 7)), np.zeros((2, 3)))
+
+
+def test_no_phi_spike_when_the_wrist_is_straight(model: WristModel) -> None:
+    """From rest the first period leaves round-off tilt (~1e-16): phi and dphi stay 0."""
+    from tcawrist.sim import SimulatedPlant
+
+    res = simulate(model, OpenLoopInput("sine", (1,), 3.0, 0.0167), 1.0, method="rk4")
+    straight = res.x[:, 0] < math.radians(1e-9)
+    assert straight[1]  # t = 0.1 s: still straight to round-off
+    np.testing.assert_array_equal(res.x[straight, 1], 0.0)
+    np.testing.assert_array_equal(res.x[straight, 3], 0.0)
+    assert np.all(np.abs(np.degrees(res.x[:, 3])) < 50.0)  # no 98.6 deg/s spike
+    plant = SimulatedPlant(model, method="rk4")
+    plant.reset()
+    plant.step(np.zeros(3))
+    assert plant.state[1] == 0.0 and plant.state[3] == 0.0

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "STRAIGHT_TILT",
     "top_view",
     "from_top_view",
     "TCA_ANGLES_RAD",
@@ -39,6 +40,12 @@ __all__ = [
 TCA_ANGLES_RAD: tuple[float, float, float] = (math.pi / 2, 7 * math.pi / 6, 11 * math.pi / 6)
 _COS = np.cos(np.asarray(TCA_ANGLES_RAD))
 _SIN = np.sin(np.asarray(TCA_ANGLES_RAD))
+
+
+#: Tilt magnitude below which a numeric pose is straight (phi = 0, dphi/dt = 0): round-off
+#: of the integration, e.g. 7e-16 at t = 0.1 s from rest, would otherwise give a random
+#: phi and a huge dphi/dt.
+STRAIGHT_TILT = 1e-12
 
 
 def _lib(x: Any) -> Any:
@@ -60,14 +67,16 @@ def tilt_from_pose(theta: Any, phi: Any) -> tuple[Any, Any]:
 def pose_from_tilt(tx: Any, ty: Any) -> tuple[Any, Any]:
     """Inverse of :func:`tilt_from_pose`: ``theta`` in [0, pi], ``phi`` in [0, 2 pi).
 
-    ``phi = 0`` where ``theta = 0`` (the direction of a straight wrist is undefined).
+    ``phi = 0`` where the wrist is straight: its direction is undefined there, and below
+    :data:`STRAIGHT_TILT` (theta ~ 1e-10°) the tilt is integration round-off whose
+    direction means nothing (numeric inputs only).
     """
     m = _lib(tx) if _lib(tx) is not np else _lib(ty)
     rho = m.sqrt(tx * tx + ty * ty)
     if m is np:
         theta = 2 * np.arcsin(np.clip(rho, 0.0, 1.0))
         phi = np.mod(np.arctan2(ty, tx), 2 * np.pi)
-        phi = np.where(rho == 0, 0.0, phi)
+        phi = np.where(rho <= STRAIGHT_TILT, 0.0, phi)
         # mod can return 2 pi for tiny negative angles
         phi = np.where(phi >= 2 * np.pi, 0.0, phi)
         return theta, phi

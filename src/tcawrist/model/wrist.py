@@ -179,8 +179,9 @@ def tilt_to_polar_state(xt: Any) -> np.ndarray:
     radial, tangential = dtx * cp + dty * sp, -dtx * sp + dty * cp
     out = xt.copy()
     out[..., 0], out[..., 1] = th, ph
-    out[..., 2] = np.where(s > 0, 2 * radial / c, 2 * np.hypot(dtx, dty))
-    out[..., 3] = np.where(s > 0, tangential / np.where(s > 0, s, 1.0), 0.0)
+    bent = np.hypot(tx, ty) > kin.STRAIGHT_TILT
+    out[..., 2] = np.where(bent, 2 * radial / c, 2 * np.hypot(dtx, dty))
+    out[..., 3] = np.where(bent, tangential / np.where(bent, s, 1.0), 0.0)
     return out
 
 

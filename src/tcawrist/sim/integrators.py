@@ -24,6 +24,7 @@ import casadi as ca
 import numpy as np
 
 from tcawrist.model.compiled import BufferedFunction
+from tcawrist.model.kinematics import STRAIGHT_TILT
 from tcawrist.model.lagrangian import Coords
 from tcawrist.model.wrist import WristModel
 
@@ -46,12 +47,12 @@ def _polar_of_tilt(xi: list[float]) -> list[float]:
     rho = math.sqrt(tx * tx + ty * ty)
     th = 2 * float(np.arcsin(min(max(rho, 0.0), 1.0)))
     ph = float(np.arctan2(ty, tx)) % _TWO_PI
-    if rho == 0 or ph >= _TWO_PI:
+    if rho <= STRAIGHT_TILT or ph >= _TWO_PI:
         ph = 0.0
     s, c = math.sin(th / 2), math.cos(th / 2)
     cp, sp = math.cos(ph), math.sin(ph)
     radial, tangential = dtx * cp + dty * sp, -dtx * sp + dty * cp
-    if s > 0:
+    if rho > STRAIGHT_TILT:
         dth, dph = 2 * radial / c, tangential / s
     else:
         dth, dph = 2 * float(np.hypot(dtx, dty)), 0.0
