@@ -71,11 +71,20 @@ SETTINGS: tuple[str, ...] = (
     "bandwidth_runs/*", "validation/sine_peak_W", "plausibility/*/params",
     "plausibility/*/range_rad", "plausibility/*/plate_radius_m", "*/fallbacks",
     "*/guard_clips", "*/events", "*/not_ok_steps",
+    # the robustness and arm sections: their settings and labels
+    "robustness/samples_per_condition", "robustness/failed", "robustness/worst/*/case_id",
+    "robustness/worst/*/study", "arm/quick", "arm/model", "arm/rows/*/plant",
+    "arm/rows/*/trajectory", "arm/rows/*/controller", "arm/rows/*/solve_*",
 )
 
 #: provenance of each reproduced quantity (fnmatch patterns over results.json paths and
 #: ``report/...`` rows, first match wins)
 QUANTITIES: tuple[tuple[str, Tag], ...] = (
+    # ---------------------------------------------------------------- beyond the paper
+    ("robustness/*", Tag(P, "controllers on plants with k, c, lambda, C_th drawn in "
+                            "x[0.7, 1.3]: nothing fitted or tuned to these plants")),
+    ("arm/*", Tag(P, "the arm's controllers on its twin and perturbed twins; nothing "
+                     "fitted to the paper's arm")),
     # ---------------------------------------------------------------- audits
     ("audit_[cp]*/hold_power_at_reach_W", Tag(P, "two TCAs held at T_max: 2 lambda dT with "
                                                  "the printed lambda; no fitted value enters")),
