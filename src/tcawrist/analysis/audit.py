@@ -46,6 +46,7 @@ __all__ = [
     "circle_frequency_limit",
     "circle_frequency_limit_within",
     "circle_min_error",
+    "circle_error_rows",
     "static_power",
 ]
 
@@ -214,6 +215,46 @@ def _topview_jacobian(tilt: np.ndarray) -> np.ndarray:
     return g * np.eye(2) + dg * rho * np.outer(u, u)
 
 
+def circle_error_rows(model: WristModel, theta: float, freq_Hz: float, K: int, n_dir: int,
+                nv: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rows ``n . (A dT_k - b_k) <= e`` of the top-view error of the circle (``nv``
+    variables: the 3 K temperature rises, then the error ``e``).
+
+    The linearisation of :func:`circle_min_error`: the heat force needed for the reference
+    by inverse dynamics, and the static stiffness there; ``n`` runs over ``n_dir``
+    directions (the inscribed ``n_dir``-gon of the error circle).
+    """
+    p = model.params
+    B = heat_force_matrix(p)
+    w = 2 * math.pi * freq_Hz
+    h = 1.0 / freq_Hz / K
+    t = h * np.arange(K)
+    s = math.sin(theta / 2)
+    cs, sn = np.cos(w * t), np.sin(w * t)
+    tilt = s * np.column_stack([cs, sn])
+    Q = required_heat_force(model, tilt, s * w * np.column_stack([-sn, cs]),
+                            -s * w * w * np.column_stack([cs, sn]))
+    dirs = np.stack([np.cos(2 * math.pi * np.arange(n_dir) / n_dir),
+                     np.sin(2 * math.pi * np.arange(n_dir) / n_dir)], axis=1)
+    A_ub, b_ub = [], []
+    eps = 1e-6
+    for k in range(K):
+        Kst = np.column_stack([
+            (required_heat_force(model, tilt[k] + eps * np.eye(2)[j])[0]
+             - required_heat_force(model, tilt[k] - eps * np.eye(2)[j])[0]) / (2 * eps)
+            for j in range(2)])
+        G = _topview_jacobian(tilt[k]) @ np.linalg.solve(Kst, np.eye(2))
+        A = G @ B
+        b = G @ Q[k]
+        for n in dirs:
+            row = np.zeros(nv)
+            row[[i * K + k for i in range(3)]] = n @ A
+            row[-1] = -1.0
+            A_ub.append(row)
+            b_ub.append(n @ b)
+    return np.asarray(A_ub), np.asarray(b_ub)
+
+
 def circle_min_error(model: WristModel, theta: float, freq_Hz: float, K: int = 120,
                      n_dir: int = 16) -> float:
     """Least achievable maximum top-view error (rad) on the circle, over all admissible inputs.
@@ -227,37 +268,13 @@ def circle_min_error(model: WristModel, theta: float, freq_Hz: float, K: int = 1
     p = model.params
     e = p.effective_tca()
     lam, C = np.asarray(e["lam"]), np.asarray(e["C_th"])
-    B, dmax, Pmax = heat_force_matrix(p), max_temperature_rise(p), p.max_power_W
-    w = 2 * math.pi * freq_Hz
+    dmax, Pmax = max_temperature_rise(p), p.max_power_W
     h = 1.0 / freq_Hz / K
-    t = h * np.arange(K)
-    s = math.sin(theta / 2)
-    cs, sn = np.cos(w * t), np.sin(w * t)
-    tilt = s * np.column_stack([cs, sn])
-    Q = required_heat_force(model, tilt, s * w * np.column_stack([-sn, cs]),
-                            -s * w * w * np.column_stack([cs, sn]))
-    dirs = np.stack([np.cos(2 * math.pi * np.arange(n_dir) / n_dir),
-                     np.sin(2 * math.pi * np.arange(n_dir) / n_dir)], axis=1)
     nv = 3 * K + 1
-    A_ub, b_ub = [], []
-    eps = 1e-6
-    for k in range(K):
-        Kst = np.column_stack([
-            (required_heat_force(model, tilt[k] + eps * np.eye(2)[j])[0]
-             - required_heat_force(model, tilt[k] - eps * np.eye(2)[j])[0]) / (2 * eps)
-            for j in range(2)])
-        G = _topview_jacobian(tilt[k]) @ np.linalg.solve(Kst, np.eye(2))
-        A = G @ B  # d(top-view deviation)/d(dT_k)
-        b = G @ Q[k]
-        for n in dirs:
-            row = np.zeros(nv)
-            row[[i * K + k for i in range(3)]] = n @ A
-            row[-1] = -1.0
-            A_ub.append(row)
-            b_ub.append(n @ b)
+    A_ub, b_ub = circle_error_rows(model, theta, freq_Hz, K, n_dir, nv)
     Pm = _power_rows(lam, C, h, K, nv)
-    A_ub = np.vstack([np.asarray(A_ub), Pm, -Pm])
-    b_ub = np.concatenate([np.asarray(b_ub), np.full(3 * K, Pmax), np.zeros(3 * K)])
+    A_ub = np.vstack([A_ub, Pm, -Pm])
+    b_ub = np.concatenate([b_ub, np.full(3 * K, Pmax), np.zeros(3 * K)])
     c = np.zeros(nv)
     c[-1] = 1.0
     bounds = [(0.0, dmax[i]) for i in range(3) for _ in range(K)] + [(0.0, None)]

@@ -34,8 +34,8 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linprog
 
-from tcawrist.analysis.audit import _power_rows, _topview_jacobian
-from tcawrist.analysis.reach import heat_force_matrix, max_temperature_rise, required_heat_force
+from tcawrist.analysis.audit import _power_rows, circle_error_rows
+from tcawrist.analysis.reach import max_temperature_rise
 from tcawrist.model.fan import FanModel
 from tcawrist.model.wrist import WristModel
 from tcawrist.params import WristParams
@@ -47,44 +47,6 @@ __all__ = [
     "required_fan_gain",
     "fan_bound",
 ]
-
-
-def _error_rows(model: WristModel, theta: float, freq_Hz: float, K: int, n_dir: int,
-                nv: int) -> tuple[np.ndarray, np.ndarray]:
-    """Rows ``n . (A dT_k - b_k) <= e`` of the top-view error of the circle (as the audit).
-
-    The same linearisation as :func:`~tcawrist.analysis.audit.circle_min_error`: the heat
-    force needed for the reference by inverse dynamics, and the static stiffness there.
-    """
-    p = model.params
-    B = heat_force_matrix(p)
-    w = 2 * math.pi * freq_Hz
-    h = 1.0 / freq_Hz / K
-    t = h * np.arange(K)
-    s = math.sin(theta / 2)
-    cs, sn = np.cos(w * t), np.sin(w * t)
-    tilt = s * np.column_stack([cs, sn])
-    Q = required_heat_force(model, tilt, s * w * np.column_stack([-sn, cs]),
-                            -s * w * w * np.column_stack([cs, sn]))
-    dirs = np.stack([np.cos(2 * math.pi * np.arange(n_dir) / n_dir),
-                     np.sin(2 * math.pi * np.arange(n_dir) / n_dir)], axis=1)
-    A_ub, b_ub = [], []
-    eps = 1e-6
-    for k in range(K):
-        Kst = np.column_stack([
-            (required_heat_force(model, tilt[k] + eps * np.eye(2)[j])[0]
-             - required_heat_force(model, tilt[k] - eps * np.eye(2)[j])[0]) / (2 * eps)
-            for j in range(2)])
-        G = _topview_jacobian(tilt[k]) @ np.linalg.solve(Kst, np.eye(2))
-        A = G @ B
-        b = G @ Q[k]
-        for n in dirs:
-            row = np.zeros(nv)
-            row[[i * K + k for i in range(3)]] = n @ A
-            row[-1] = -1.0
-            A_ub.append(row)
-            b_ub.append(n @ b)
-    return np.asarray(A_ub), np.asarray(b_ub)
 
 
 def circle_min_error_fans(model: WristModel, theta: float, freq_Hz: float,
@@ -108,7 +70,7 @@ def circle_min_error_fans(model: WristModel, theta: float, freq_Hz: float,
     dmax, Pmax = max_temperature_rise(p), p.max_power_W
     h = 1.0 / freq_Hz / K
     nv = 3 * K + 1
-    A_err, b_err = _error_rows(model, theta, freq_Hz, K, n_dir, nv)
+    A_err, b_err = circle_error_rows(model, theta, freq_Hz, K, n_dir, nv)
     Pm = _power_rows(lam, C, h, K, nv)  # P_k from the still-air step: <= P_max
     if np.all(g == 0):
         low = -Pm  # P_k >= 0: the passive audit's rows
