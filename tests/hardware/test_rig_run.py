@@ -153,6 +153,7 @@ def check_log(log_path: Path, res: RigOutcome) -> np.ndarray:
     return lg.t
 
 
+@pytest.mark.slow
 def test_closed_loop_over_the_link_matches_the_simulation(tmp_path: Path,
                                                           sim_metrics: dict) -> None:
     res, log_path, tr = rig_run(tmp_path, 30.0)
@@ -548,6 +549,7 @@ def test_cli_run_keeps_below_the_device_cut_when_the_host_tracks_it(tmp_path: Pa
     assert not np.any(raw["faults"].astype(int) & 0x100)  # THERMAL_LIMIT never raised
 
 
+@pytest.mark.slow
 def test_cli_run_says_when_stop_could_not_be_delivered(tmp_path: Path) -> None:
     with EmulatorProcess("--speed", "4", "--die-after", "40", *TWIN) as emu:
         r = _rig_cli("run", "--port", emu.path, "--duration", "80", "--speed", "4",

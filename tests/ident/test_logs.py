@@ -134,6 +134,7 @@ def _jittered_log(seed: int, duration: float = 240.0) -> tuple[SimResult, SimRes
     return jit, twin_log(TRUE_POSE, seed=seed, duration=duration)
 
 
+@pytest.mark.slow
 def test_resampling_a_jittered_log_recovers_the_same_fit() -> None:
     jit, grid = _jittered_log(seed=11)
     steps = np.diff(jit.t)

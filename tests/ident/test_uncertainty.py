@@ -116,6 +116,7 @@ def test_model_error_interval_covers_a_structural_error_the_gauss_newton_one_mis
         assert 100 * (e.me_high[0] / e.me_low[0] - 1) < 8  # and still informative
 
 
+@pytest.mark.slow
 def test_model_error_interval_on_the_right_model_holds_the_truth_and_bootstrap_is_gn() -> None:
     r = identify(twin_log(TRUE, seed=4, duration=600.0, inputs=_sines), PAPER,
                  options=FitOptions(consider={}))
