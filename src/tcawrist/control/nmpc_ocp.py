@@ -117,14 +117,18 @@ class CondensedOcp:
         for k in range(p):
             j = min(k, N - 1)
             E[3 * k:3 * k + 3, 3 * j:3 * j + 3] = np.eye(3)
-        # Gamma: T_k - T_free_k = sum_{j<k} a^(k-1-j) b u_j   (k = 1..p)
-        Gam = np.zeros((3 * p, 3 * p))
-        for k in range(1, p + 1):
-            for j in range(k):
-                Gam[3 * (k - 1):3 * k, 3 * j:3 * j + 3] = np.diag(a ** (k - 1 - j) * b)
+        # Gamma: T_k - T_free_k = sum_{j<k} a^(k-1-j) b u_j   (k = 1..p), built at once
+        m = np.arange(p)[:, None] - np.arange(p)[None, :]  # k-1-j for row k-1, column j
+        low = m >= 0
+        pw = np.where(low[:, :, None], a[None, None, :] ** np.maximum(m, 0)[:, :, None], 0.0)
+        blocks = pw * b[None, None, :]  # (p, p, 3): diagonal of block (k-1, j)
+        Gam = np.zeros((p, 3, p, 3))
+        idx = np.arange(3)
+        Gam[:, idx, :, idx] = blocks.transpose(2, 0, 1)
+        Gam = Gam.reshape(3 * p, 3 * p)
         self.G = Gam @ E
         self.G3 = self.G.reshape(p, 3, 3 * N)
-        self.decay = np.stack([a ** k for k in range(1, p + 1)])  # (p, 3)
+        self.decay = a[None, :] ** np.arange(1, p + 1)[:, None]  # (p, 3)
         self.E = E
 
     def limit_for_conductance(self, conductance: float) -> float:
