@@ -246,3 +246,15 @@ def test_gif_rendering_reports_progress(tmp_path: Path) -> None:
                 on_progress=lambda d, n: calls.append((d, n)))
     assert calls == [(1.0, 4.0), (2.0, 4.0), (3.0, 4.0), (4.0, 4.0)]
     assert json.dumps(calls)
+
+
+def test_reproduce_never_replaces_an_earlier_report(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from tcawrist.cli.main import app
+
+    (tmp_path / "results.json").write_text("{}")
+    r = CliRunner().invoke(app, ["reproduce", "--quick", "--out", str(tmp_path)])
+    assert r.exit_code == 2 and "pass --overwrite" in r.output
+    assert (tmp_path / "results.json").read_text() == "{}"
+    assert not (tmp_path / "report.md").exists()

@@ -158,6 +158,9 @@ def register(app: typer.Typer) -> None:
             "--robustness", help="Perturbed plants per trajectory and airflow in the "
             "robustness section (default: 34 = 204 plants, 0 with --quick; 0 leaves the "
             "section out).")] = None,
+        overwrite: Annotated[bool, typer.Option(
+            "--overwrite", help="Replace the report, results and figures of an earlier run in "
+            "--out (its robustness cases are resumed, not recomputed).")] = False,
         arm: Annotated[bool | None, typer.Option(
             "--arm/--no-arm", help="The three-module arm section (default: on, off with "
             "--quick).")] = None,
@@ -178,6 +181,16 @@ def register(app: typer.Typer) -> None:
         if jobs < 0:
             typer.secho("error: --jobs must be >= 0", fg="red", err=True)
             raise typer.Exit(2)
+        from tcawrist.cli.outputs import OutputError, check_folder, check_outputs
+
+        try:  # an earlier run's report is never replaced without --overwrite
+            check_folder(out)
+            check_outputs([(out / name, "--out") for name in
+                           ("report.md", "report.html", "results.json")],
+                          overwrite=overwrite)
+        except OutputError as exc:
+            typer.secho(f"error: {exc}", fg="red", err=True)
+            raise typer.Exit(2) from None
         samples = (0 if quick else 34) if robustness is None else robustness
         if not 0 <= samples <= 10_000:
             typer.secho(f"error: --robustness must be in 0..10000, got {samples}", fg="red",

@@ -407,15 +407,13 @@ def make_app() -> typer.Typer:
         from tcawrist.hardware.orientation import Calibration, CalibrationError
         from tcawrist.hardware.rig import RigPlant
         from tcawrist.hardware.runlog import RunLog, RunLogExistsError
-        from tcawrist.hardware.therm import THERM
+        from tcawrist.hardware.therm import check_therm
 
         try:
-            device_bound = {k: float(v) for k, v in parse_options(therm).items()}
+            device_bound = check_therm(
+                {k: float(v) for k, v in parse_options(therm).items()})
         except ValueError as exc:
             _fail(str(exc).replace("--option", "--therm"))
-        bad = sorted(set(device_bound) - set(THERM))
-        if bad:
-            _fail(f"--therm: unknown key(s) {', '.join(bad)} (known: {', '.join(THERM)})")
         try:
             kind = ControllerKind.parse(controller)
         except ValueError as exc:

@@ -58,7 +58,14 @@ from tcawrist.hardware.orientation import (
     quat_mul,
     quat_to_euler,
 )
-from tcawrist.hardware.therm import PWM_TOP, THERM, TWIN_THERM, ThermalBound, therm_args
+from tcawrist.hardware.therm import (
+    PWM_TOP,
+    THERM,
+    TWIN_THERM,
+    ThermalBound,
+    check_therm,
+    therm_args,
+)
 
 __all__ = ["EmulatorConfig", "FirmwareState", "Emulator", "EmulatorProcess", "ThermalBound",
            "THERM", "TWIN_THERM", "PWM_TOP", "therm_args", "serve"]
@@ -169,13 +176,8 @@ class EmulatorConfig:
     therm: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "therm", tuple((str(k), float(v)) for k, v in self.therm))
-        for k, v in self.therm:
-            if k not in THERM:
-                raise ValueError(f"EmulatorConfig.therm: unknown key {k!r} (known: "
-                                 f"{', '.join(THERM)})")
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"EmulatorConfig.therm: {k} must be > 0, got {v}")
+        object.__setattr__(self, "therm", tuple(check_therm(
+            {str(k): v for k, v in self.therm}, "EmulatorConfig.therm").items()))
         if not (math.isfinite(self.speed) and 0 < self.speed <= 100):
             raise ValueError(f"EmulatorConfig.speed must be in (0, 100], got {self.speed}")
         for name in ("drop_fraction", "corrupt_fraction"):

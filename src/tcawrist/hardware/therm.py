@@ -15,7 +15,8 @@ import math
 
 import numpy as np
 
-__all__ = ["THERM", "TWIN_THERM", "PWM_TOP", "ThermalBound", "therm_args", "HostBoundLimiter"]
+__all__ = ["THERM", "TWIN_THERM", "PWM_TOP", "ThermalBound", "therm_args", "check_therm",
+           "HostBoundLimiter"]
 
 #: PWM counter top of the firmware (phase-correct PWM, 8 kHz): duty -> OCR = d * TOP / 65535.
 PWM_TOP = 1000
@@ -32,6 +33,25 @@ THERM = {"lambda_min_W_per_K": 0.01645, "c_min_J_per_K": 0.290, "c_max_J_per_K":
 #: ``rig emulate --therm c_min_J_per_K=0.76 ...``, for runs that are compared with a
 #: simulation of the twin (the defaults cut a channel held at 80 % after 5.3 s).
 TWIN_THERM = {"c_min_J_per_K": 0.76, "c_max_J_per_K": 0.89, "lambda_min_W_per_K": 0.0214}
+
+
+def check_therm(values: dict[str, float], where: str = "--therm") -> dict[str, float]:
+    """Worst cases that differ from :data:`THERM`, checked: known keys, finite values > 0.
+
+    Raises
+    ------
+    ValueError
+        Naming ``where`` and the key.
+    """
+    out = {}
+    for k, v in values.items():
+        if k not in THERM:
+            raise ValueError(f"{where}: unknown key {k!r} (known: {', '.join(THERM)})")
+        v = float(v)
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"{where}: {k} must be > 0, got {v:g}")
+        out[k] = v
+    return out
 
 
 def therm_args(values: dict[str, float]) -> list[str]:
