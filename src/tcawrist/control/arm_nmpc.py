@@ -40,6 +40,7 @@ import numpy as np
 from tcawrist.control.arm_safety import arm_thermal_step
 from tcawrist.control.base import Reference, Status, StepRecord
 from tcawrist.control.nmpc_config import QpSolver
+from tcawrist.control.nmpc_ocp import condense
 from tcawrist.control.nmpc_qp import DenseQp, QpError
 from tcawrist.interfaces import PlantSpec
 from tcawrist.model import kinematics as kin
@@ -248,18 +249,9 @@ class ArmCondensedOcp:
                  if config.max_temperature_C is None else float(config.max_temperature_C))
         self.max_temperature = t_lim - config.temperature_margin_K
         p, N, m = self.p, self.N, self.m
-        a, b = self.thermal.a, self.thermal.b
-        E = np.zeros((m * p, m * N))
-        for k in range(p):
-            j = min(k, N - 1)
-            E[m * k:m * k + m, m * j:m * j + m] = np.eye(m)
-        Gam = np.zeros((m * p, m * p))
-        for k in range(1, p + 1):
-            for j in range(k):
-                Gam[m * (k - 1):m * k, m * j:m * j + m] = np.diag(a ** (k - 1 - j) * b)
-        self.E, self.G = E, Gam @ E
+        E, self.G, self.decay = condense(self.thermal, p, N)
+        self.E = E
         self.G3 = self.G.reshape(p, m, m * N)
-        self.decay = np.stack([a ** k for k in range(1, p + 1)])
         D = np.eye(m * N) - np.eye(m * N, k=-m)
         per_tca = 1.0 / self.counts ** 2
         Rb = np.tile(config.r_weight * per_tca, N)
@@ -292,7 +284,7 @@ class ArmCondensedOcp:
         y, C, _ = self.static(T)
         y = y + bias
         e = self.w * (y - ref)
-        Jz = np.einsum("kij,kjn->kin", C, self.G3).reshape(self.ny * self.p, self.m * self.N)
+        Jz = np.matmul(C, self.G3).reshape(self.ny * self.p, self.m * self.N)
         J = self._w_rows[:, None] * Jz
         r0 = e.ravel() - J @ Uf
         H = 2 * (J.T @ J) + self.H_rs

@@ -36,7 +36,8 @@ from tcawrist.control.nmpc_model import (
 )
 from tcawrist.model.wrist import WristModel
 
-__all__ = ["CondensedOcp", "QpData"]
+__all__ = [
+    "condense", "CondensedOcp", "QpData"]
 
 
 @dataclass
@@ -67,6 +68,36 @@ class QpData:
     top_view: np.ndarray
     cost: float
     jacobian: np.ndarray
+
+
+def condense(thermal: ThermalStep, p: int, N: int) -> tuple[np.ndarray, np.ndarray,
+                                                               np.ndarray]:
+    """Move blocking and the exact thermal prediction of ``m`` channels over ``p`` stages.
+
+    Returns
+    -------
+    E : ndarray (m p, m N)
+        Stage inputs ``u_0 .. u_{p-1}`` from the ``N`` moves (the last one held).
+    G : ndarray (m p, m N)
+        ``T_k - T_free,k = sum_{j<k} a^(k-1-j) b u_j`` (k = 1..p) from the moves.
+    decay : ndarray (p, m)
+        ``a^k`` (k = 1..p): the free response's decay per stage.
+    """
+    a, b = thermal.a, thermal.b
+    m = a.size
+    E = np.zeros((m * p, m * N))
+    for k in range(p):
+        j = min(k, N - 1)
+        E[m * k:m * k + m, m * j:m * j + m] = np.eye(m)
+    d = np.arange(p)[:, None] - np.arange(p)[None, :]  # k-1-j for row k-1, column j
+    powers = np.stack([a ** k for k in range(p + 1)])  # a^k with integer k, as per element
+    pw = np.where((d >= 0)[:, :, None], powers[np.maximum(d, 0)], 0.0)
+    blocks = pw * b[None, None, :]  # (p, p, m): diagonal of block (k-1, j)
+    Gam = np.zeros((p, m, p, m))
+    idx = np.arange(m)
+    Gam[:, idx, :, idx] = blocks.transpose(2, 0, 1)
+    G = Gam.reshape(m * p, m * p) @ E
+    return E, G, powers[1:]
 
 
 class CondensedOcp:
@@ -110,26 +141,8 @@ class CondensedOcp:
 
     def _condense(self, thermal: ThermalStep) -> None:
         """Build the input-to-temperature matrices of a thermal step."""
-        p, N = self.p, self.N
-        a, b = thermal.a, thermal.b
-        # E: stage inputs u_0..u_{p-1} from the moves (held after N)
-        E = np.zeros((3 * p, 3 * N))
-        for k in range(p):
-            j = min(k, N - 1)
-            E[3 * k:3 * k + 3, 3 * j:3 * j + 3] = np.eye(3)
-        # Gamma: T_k - T_free_k = sum_{j<k} a^(k-1-j) b u_j   (k = 1..p), built at once
-        m = np.arange(p)[:, None] - np.arange(p)[None, :]  # k-1-j for row k-1, column j
-        low = m >= 0
-        pw = np.where(low[:, :, None], a[None, None, :] ** np.maximum(m, 0)[:, :, None], 0.0)
-        blocks = pw * b[None, None, :]  # (p, p, 3): diagonal of block (k-1, j)
-        Gam = np.zeros((p, 3, p, 3))
-        idx = np.arange(3)
-        Gam[:, idx, :, idx] = blocks.transpose(2, 0, 1)
-        Gam = Gam.reshape(3 * p, 3 * p)
-        self.G = Gam @ E
-        self.G3 = self.G.reshape(p, 3, 3 * N)
-        self.decay = a[None, :] ** np.arange(1, p + 1)[:, None]  # (p, 3)
-        self.E = E
+        self.E, self.G, self.decay = condense(thermal, self.p, self.N)
+        self.G3 = self.G.reshape(self.p, thermal.lam.size, -1)
 
     def limit_for_conductance(self, conductance: float) -> float:
         """Temperature bound of the OCP (°C) when the model's conductance is scaled by
