@@ -24,7 +24,7 @@ This module imports nothing of the package: every layer may use it.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -90,9 +90,3 @@ class Plant(Protocol):
     def advance(self) -> np.ndarray:
         """Let the period pass; return the measurement at its end (rad)."""
         ...
-
-
-def measurement_pose(m: Any, module: int = 0) -> tuple[float, float]:
-    """``(theta, phi)`` (rad) of module ``module`` in a flat measurement."""
-    a = np.asarray(m, float).reshape(-1)
-    return float(a[2 * module]), float(a[2 * module + 1])

@@ -182,6 +182,9 @@ def add_commands(rig_app: typer.Typer) -> None:
         try:
             if out.exists() and not out.is_dir():
                 raise OutputError(f"--out: {out} is a file; give a folder")
+            if log_path.exists():  # a measurement: never replaced, even with --overwrite
+                raise OutputError(f"--out: {log_path} exists: an earlier run's log is never "
+                                  f"overwritten; choose another --out")
             check_outputs([("--out (log)", log_path, ".csv"), ("--out (model)", toml, ".toml"),
                            ("--out (report)", report, ".json"),
                            ("--out (figure)", png, ".png")], [], overwrite)
@@ -222,7 +225,7 @@ def add_commands(rig_app: typer.Typer) -> None:
                 plant = RigPlant(link, cal, dt, time_scale=speed, stale_s=stale_ms / 1e3,
                                  reconnect_s=reconnect, imu=imu, model=WristModel(start))
                 try:
-                    log_cm = RunLog(log_path, meta=meta, overwrite=overwrite)
+                    log_cm = RunLog(log_path, meta=meta)
                 except RunLogExistsError as exc:
                     _fail(str(exc))
                 with log_cm as log, progress_callback("rig identify", unit="s of rig time",

@@ -356,7 +356,8 @@ class WristEnv(gymnasium.Env):
                                substeps=self.config.substeps, imu=sc.imu, seed=sc.seed,
                                max_power_W=sc.max_power_W)
         x0 = settled_rest_state(model) if sc.start is Start.SETTLED else model.rest_state()
-        guard = ThermalGuard(sc.model_params(), sc.dt_s)
+        # the same guard as the scenario runs behind (its model error included)
+        guard = ThermalGuard.for_model_error(sc.model_params(), sc.dt_s, sc.guard_model_error)
         guard.set_power_limits(plant.spec.max_power_W)
         guard.reset(x0[4:7])
         meas = plant.reset(x0)

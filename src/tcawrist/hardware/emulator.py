@@ -279,7 +279,7 @@ class Emulator:
 
     # ------------------------------------------------------------------ plumbing
     def _new_bound(self) -> ThermalBound:
-        return ThermalBound(self.cfg.n_channels, {**THERM, **dict(self.cfg.therm)})
+        return ThermalBound(self.cfg.n_channels, dict(self.cfg.therm))
 
     def _new_firmware(self, reset_cause: int) -> FirmwareState:
         fw = FirmwareState(self.cfg.n_channels, self.cfg.hard_cap)

@@ -288,8 +288,9 @@ class RigPlant:
         u = np.asarray(u, float)
         if self.bound is not None:  # stay below the device's own thermal cut
             cap = self.bound.cap()
-            if np.any(u > cap + 1e-12):
-                self.bound_clips += int(np.sum(u > cap + 1e-12))
+            over = u > cap + 1e-12
+            if over.any():
+                self.bound_clips += int(over.sum())
                 u = np.minimum(u, cap)
         try:
             self.commanded_W = self.link.set_powers(u)
@@ -340,10 +341,6 @@ class RigPlant:
                          "reconnects": s.reconnects, "sent": s.sent},
                 "rig_events": list(self.events) + [f"{t:.3f}: {e}"
                                                    for t, e in self.link.events]}
-
-    def send(self, u: np.ndarray) -> np.ndarray:
-        """Alias of :meth:`apply`."""
-        return self.apply(u)
 
     def wait_next(self) -> tuple[float, float]:
         """Sleep until the next period boundary; return the pose there (see :meth:`advance`)."""

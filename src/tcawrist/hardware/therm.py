@@ -72,11 +72,11 @@ class ThermalBound:
     n
         Channels.
     constants
-        Worst cases (default :data:`THERM`).
+        Worst cases that differ from :data:`THERM` (checked by :func:`check_therm`).
     """
 
     def __init__(self, n: int, constants: dict[str, float] | None = None) -> None:
-        c = dict(THERM if constants is None else constants)
+        c = {**THERM, **check_therm(dict(constants or {}), "device bound")}
         self.n = n
         lam = c["lambda_min_W_per_K"]
         self.ss_full_K = c["v_max_V"] ** 2 / c["r_min_ohm"] / lam
@@ -153,7 +153,7 @@ class HostBoundLimiter:
 
     def __init__(self, n: int, full_power_W: float | np.ndarray, dt: float,
                  constants: dict[str, float] | None = None, margin_K: float = 2.0) -> None:
-        self.bound = ThermalBound(n, {**THERM, **dict(constants or {})})
+        self.bound = ThermalBound(n, constants)
         steps = max(1, int(round(dt / self.bound.step_s)))
         self.g_heat = 1.0 - (1.0 - self.bound.a_heat) ** steps
         self.g_cool = 1.0 - (1.0 - self.bound.a_cool) ** steps

@@ -44,7 +44,6 @@ __all__ = [
     "arm_constants",
     "arm_param_vector",
     "build_arm",
-    "chain_frames",
     "n_arm_constants",
     "symbolic_arm_constants",
 ]
@@ -141,36 +140,6 @@ def _local(h: Any, tx: Any, ty: Any) -> tuple[Any, Any, Any]:
     return w, h * ca.vertcat(tx, ty, w), _rot_from_quat(w, -ty, tx, 0)
 
 
-def chain_frames(heights: list[Any], q: Any) -> tuple[list[Any], list[Any]]:
-    """End-plate frames of every module in the arm's base frame.
-
-    Parameters
-    ----------
-    heights
-        Plate distance ``h`` of each module (m), base to tip.
-    q
-        Stacked tilt coordinates (2N), CasADi SX/MX/DM or a list of numbers.
-
-    Returns
-    -------
-    R, p
-        Lists of N rotation matrices (3x3) and plate centres (3x1):
-        ``R_i = R_{i-1} R_loc(q_i)``, ``p_i = p_{i-1} + R_{i-1} h_i (tx, ty, cos theta/2)``.
-    """
-    if not isinstance(q, ca.SX | ca.MX | ca.DM):
-        q = ca.DM(q)
-    Rb, pb = ca.DM.eye(3), ca.DM.zeros(3, 1)
-    Rs, ps = [], []
-    for i, h in enumerate(heights):
-        _, pos, R = _local(h, q[2 * i], q[2 * i + 1])
-        pb = pb + Rb @ pos
-        Rb = Rb @ R
-        Rs.append(Rb)
-        ps.append(pb)
-    return Rs, ps
-
-
-# --------------------------------------------------------------------------- Lagrangian
 @dataclass(frozen=True)
 class ArmExpressions:
     """Symbols and expressions of the arm model (N modules).

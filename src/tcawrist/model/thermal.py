@@ -129,14 +129,6 @@ class ThermalStep:
         """:meth:`step` on CasADi symbols (nominal constants folded in)."""
         return self.ambient + ca.DM(self.a) * (T - self.ambient) + ca.DM(self.b) * P
 
-    def scale_sensitivity(self, T: Any, P: Any, scale: float = 1.0) -> np.ndarray:
-        """``d T+ / d s`` of :meth:`step` with respect to the conductance scale ``s`` (K)."""
-        a = self.decay(scale)
-        lam = scale * self.lam
-        da = -(self.lam * self.h / self.c_th) * a
-        db = -da / lam - (1.0 - a) / (lam * scale)
-        return da * (np.asarray(T, float) - self.ambient) + db * np.asarray(P, float)
-
     def step_scaled(self, T: Any, P: Any, s_lam: float, s_cth: float
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One step with ``lambda -> s_lam lambda`` and ``C_th -> s_cth C_th``, and its

@@ -171,17 +171,11 @@ def summarize(tables: dict[str, Any]) -> RobustnessSummary:
                 stats[(c, kind, m)] = ((float(np.median(v)), float(np.percentile(v, 90)),
                                         float(np.max(v))) if v.size else (math.nan,) * 3)
 
-    def key(r: dict[str, Any]) -> tuple:
-        drop = {"controller", "case_id"}
-        return tuple(sorted((k, str(v)) for k, v in r.items()
-                            if k not in drop and not k.startswith("_")
-                            and (k.startswith("in.") or k.startswith("err.")
-                                 or k in ("trajectory", "wind_factor", "sample"))))
-
     pert = [r for r in ok if r["_kind"] == "perturbed"]
     by_case: dict[tuple, dict[str, dict[str, Any]]] = {}
     for r in pert:
-        by_case.setdefault((r["_study"], r.get("sample", 0), r.get("wind_factor"), key(r)),
+        # one plant and condition: the same study, random sample and airflow
+        by_case.setdefault((r["_study"], r.get("sample", 0), r.get("wind_factor")),
                            {})[r["controller"]] = r
     wins = {}
     for c in ctrls:
