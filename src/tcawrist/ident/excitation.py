@@ -93,27 +93,25 @@ def device_bound_peak_K(powers_W: np.ndarray, full_power_W: float,
                         device: Mapping[str, float], dt: float) -> np.ndarray:
     """Peak rise (K above its ambient) of the firmware's worst-case thermal bound.
 
-    The bound of ``docs/hardware.md`` ("Device thermal limit"): it heats toward
-    ``duty V_max^2 / (R_min lambda_min)`` with the lowest thermal mass and cools with the
-    highest, ``duty = P / full_power_W``. ``powers_W`` is ``(n, 3)`` at period ``dt``.
+    The bound of ``docs/hardware.md`` ("Device thermal limit") as the host tracks it
+    (:class:`~tcawrist.hardware.therm.HostBoundLimiter`): ``powers_W`` is ``(n, channels)``
+    at period ``dt``, ``duty = P / full_power_W``.
     """
-    lam = device["lambda_min_W_per_K"]
-    ss_full = device["v_max_V"] ** 2 / device["r_min_ohm"] / lam
-    a_heat = 1.0 - math.exp(-lam * dt / device["c_min_J_per_K"])
-    a_cool = 1.0 - math.exp(-lam * dt / device["c_max_J_per_K"])
-    ss = np.clip(powers_W / full_power_W, 0.0, 1.0) * ss_full
-    r = np.zeros(powers_W.shape[1])
-    peak = np.zeros_like(r)
-    for k in range(ss.shape[0]):
-        a = np.where(r < ss[k], a_heat, a_cool)
-        r = r + (ss[k] - r) * a
-        peak = np.maximum(peak, r)
+    from tcawrist.hardware.therm import HostBoundLimiter
+
+    bound = HostBoundLimiter(powers_W.shape[1], full_power_W, dt, dict(device))
+    peak = np.zeros(powers_W.shape[1])
+    for row in powers_W:
+        bound.advance(row)
+        peak = np.maximum(peak, bound.rise)
     return peak
 
 
 def device_cut_K(device: Mapping[str, float]) -> float:
     """Rise of the device bound at which the firmware cuts a channel (K)."""
-    return device["t_max_C"] - device["margin_K"] - device["t_amb_max_C"]
+    from tcawrist.hardware.therm import ThermalBound
+
+    return ThermalBound(1, dict(device)).cut_K
 
 
 def design_excitation(params: WristParams, duration_s: float | None = None,
