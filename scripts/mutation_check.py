@@ -3,38 +3,61 @@ should catch it, restore the file, and print which test killed it (or SURVIVED).
 
     python scripts/mutation_check.py
 """
+
 import pathlib
 import subprocess
 import sys
 
-muts = [
- ("raising controller ends the run", "src/tcawrist/control/loop.py",
-  """                                        f"{type(exc).__name__}: {exc}"))
+LOOP = ["tests/control/test_loop_safety.py", "tests/control/test_loop.py", "tests/sim"]
+# (name, file, text, replacement, tests that must catch it)
+MUTATIONS = [
+    ("raising controller ends the run", "src/tcawrist/control/loop.py",
+     """                                        f"{type(exc).__name__}: {exc}"))
                 u, stat, st = zero, Status.FALLBACK_ZERO, 0.0""",
-  """                                        f"{type(exc).__name__}: {exc}"))
-                raise"""),
- ("thermal guard bypassed", "src/tcawrist/control/loop.py",
-  "applied = np.asarray(plant.apply(guard.filter(u)), float)",
-  "applied = np.asarray(plant.apply(np.nan_to_num(u)), float)"),
- ("IMU latency ignored", "src/tcawrist/sim/sensors.py",
-  "while len(self._buf) > m.latency_steps + 1:", "while len(self._buf) > 1:"),
- ("IMU bias dropped", "src/tcawrist/sim/sensors.py",
-  "px = theta * math.cos(phi) + m.bias_deg[0] * d", "px = theta * math.cos(phi) + 0 * d"),
- ("estimator fed the commanded input", "src/tcawrist/control/loop.py",
-  "applied_hook(applied)", "applied_hook(u)"),
- ("guard at ambient after a hot run", "src/tcawrist/control/loop.py",
-  "initial_temperatures = memory.recall(guard)", "initial_temperatures = None"),
+     """                                        f"{type(exc).__name__}: {exc}"))
+                raise""", LOOP),
+    ("thermal guard bypassed", "src/tcawrist/control/loop.py",
+     "applied = np.asarray(plant.apply(guard.filter(u)), float)",
+     "applied = np.asarray(plant.apply(np.nan_to_num(u)), float)", LOOP),
+    ("IMU latency ignored", "src/tcawrist/sim/sensors.py",
+     "while len(self._buf) > m.latency_steps + 1:", "while len(self._buf) > 1:", LOOP),
+    ("IMU bias dropped", "src/tcawrist/sim/sensors.py",
+     "px = theta * math.cos(phi) + m.bias_deg[0] * d", "px = theta * math.cos(phi) + 0 * d",
+     LOOP),
+    ("estimator fed the commanded input", "src/tcawrist/control/loop.py",
+     "applied_hook(applied)", "applied_hook(u)", LOOP),
+    ("guard at ambient after a hot run", "src/tcawrist/control/loop.py",
+     "initial_temperatures = memory.recall(guard)", "initial_temperatures = None", LOOP),
+    ("host ignores the device's thermal bound", "src/tcawrist/hardware/rig.py",
+     "                u = np.minimum(u, cap)\n", "                pass\n",
+     ["tests/hardware/test_rig_run.py::"
+      "test_cli_run_keeps_below_the_device_cut_when_the_host_tracks_it"]),
+    ("device bound accepts impossible worst cases", "src/tcawrist/hardware/therm.py",
+     'c = {**THERM, **check_therm(dict(constants or {}), "device bound")}',
+     "c = {**THERM, **dict(constants or {})}",
+     ["tests/hardware/test_rig_run.py::test_the_device_bound_refuses_impossible_worst_cases"]),
+    ("rig identify replaces its log", "src/tcawrist/cli/rig_identify.py",
+     "            if log_path.exists():  # a measurement", "            if False:  # a measurement",
+     ["tests/ident/test_rig_identify.py::test_rig_identify_never_replaces_its_log"]),
+    ("Wrist-v0 ignores the scenario's guard model error", "src/tcawrist/gym/wrist.py",
+     "guard = ThermalGuard.for_model_error(sc.model_params(), sc.dt_s, sc.guard_model_error)",
+     "guard = ThermalGuard(sc.model_params(), sc.dt_s)",
+     ["tests/gym/test_gym_env.py::test_the_guard_is_the_scenarios_including_its_model_error"]),
+    ("reproduce replaces an earlier report", "src/tcawrist/cli/reproduce.py",
+     "overwrite=overwrite)\n        except OutputError",
+     "overwrite=True)\n        except OutputError",
+     ["tests/cli/test_outputs.py::test_reproduce_never_replaces_an_earlier_report"]),
 ]
-for name, path, old, new in muts:
+
+for name, path, old, new, tests in MUTATIONS:
     p = pathlib.Path(path)
     src = p.read_text()
     assert old in src, name
     p.write_text(src.replace(old, new, 1))
     try:
         r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider",
-                            "tests/control/test_loop_safety.py", "tests/control/test_loop.py",
-                            "tests/sim"], capture_output=True, text=True)
-        failed = [l for l in r.stdout.splitlines() if l.startswith("FAILED")]
+                            *tests], capture_output=True, text=True)
+        failed = [line for line in r.stdout.splitlines() if line.startswith("FAILED")]
         print(f"{name}: {'KILLED by ' + failed[0].split(' ')[1] if failed else 'SURVIVED'}")
     finally:
         p.write_text(src)

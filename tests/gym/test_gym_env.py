@@ -209,3 +209,13 @@ def test_bad_options_are_rejected():
         WristEnv(preview_s=(0.15,))
     with pytest.raises(ValueError, match="scenario"):
         WristEnvConfig(scenario={"payload": 1.0})
+
+
+def test_the_guard_is_the_scenarios_including_its_model_error():
+    """A scenario's guard_model_error reaches the environment's guard (as in a sweep)."""
+    env = WristEnv(WristEnvConfig(randomize=False,
+                                  scenario={"guard_model_error": 0.3, "duration_s": 1.0}))
+    env.reset(seed=0)
+    nominal = tp.load("calibrated").effective_tca()
+    np.testing.assert_allclose(env.guard.thermal.lam, 0.7 * np.asarray(nominal["lam"]))
+    np.testing.assert_allclose(env.guard.thermal.c_th, 0.7 * np.asarray(nominal["C_th"]))

@@ -578,3 +578,13 @@ def test_host_tracks_the_device_bound_so_the_device_never_cuts() -> None:
     assert device.rise[0] > device.cut_K - 3.0  # ... and the channel is used up to it
     np.testing.assert_allclose(host.rise, device.rise, atol=0.3)
     assert sent_total < 7.2 * 60 * 0.5  # full power could not be held
+
+
+def test_the_device_bound_refuses_impossible_worst_cases() -> None:
+    from tcawrist.hardware.therm import HostBoundLimiter, ThermalBound
+
+    for bad in ({"c_min_J_per_K": 0.0}, {"lambda_min_W_per_K": -1.0}, {"lambda": 1.0}):
+        with pytest.raises(ValueError, match="device bound"):
+            HostBoundLimiter(3, 7.2, 0.1, bad)
+        with pytest.raises(ValueError, match="device bound"):
+            ThermalBound(3, bad)

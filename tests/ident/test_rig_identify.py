@@ -131,3 +131,14 @@ def test_rig_identify_against_the_emulator(tmp_path: Path) -> None:
     # identify --params accepts it as a start
     start = params.load(str(out / "fitted.toml"))
     assert start.tca.thermal_force_N_per_K == pytest.approx(PAPER.tca.thermal_force_N_per_K)
+
+
+def test_rig_identify_never_replaces_its_log(tmp_path: Path) -> None:
+    out = tmp_path / "ident"
+    out.mkdir()
+    log = out / "identify.csv"
+    log.write_text("t_s\n0\n")
+    r = runner.invoke(_app(), ["identify", "--port", "/dev/ttyNOPE7", "--out", str(out),
+                               "--overwrite"])
+    assert r.exit_code == 2 and "never overwritten" in r.output, r.output
+    assert log.read_text() == "t_s\n0\n"
