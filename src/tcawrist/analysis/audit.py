@@ -19,6 +19,7 @@ pose constraint is imposed at the ``K`` sample instants of the power grid.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -47,6 +48,7 @@ __all__ = [
     "circle_frequency_limit_within",
     "circle_min_error",
     "circle_error_rows",
+    "highest_frequency",
     "static_power",
 ]
 
@@ -282,18 +284,26 @@ def circle_min_error(model: WristModel, theta: float, freq_Hz: float, K: int = 1
     return float(res.x[-1]) if res.status == 0 else math.inf
 
 
+def highest_frequency(ok: Callable[[float], bool], f_max: float = 1.0,
+                      rel_tol: float = 0.02, f_min: float = 1e-4) -> float:
+    """Largest frequency (Hz) in ``[f_min, f_max]`` with ``ok(f)``, by log bisection
+    (``ok`` monotone: true below the limit); 0 if not even ``f_min`` is ok."""
+    lo = f_min
+    if not ok(lo):
+        return 0.0
+    hi = f_max
+    if ok(hi):
+        return hi
+    while (hi - lo) > rel_tol * lo:
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return lo
+
+
 def circle_frequency_limit_within(model: WristModel, theta: float, tolerance: float,
                                   f_max: float = 1.0, rel_tol: float = 0.02,
                                   K: int = 120) -> float:
     """Highest frequency (Hz) at which some admissible input keeps the top-view error of the
     circle below ``tolerance`` (rad) everywhere (see :func:`circle_min_error`)."""
-    lo = 1e-4
-    if circle_min_error(model, theta, lo, K) > tolerance:
-        return 0.0
-    hi = f_max
-    if circle_min_error(model, theta, hi, K) <= tolerance:
-        return hi
-    while (hi - lo) > rel_tol * lo:
-        mid = math.sqrt(lo * hi)
-        lo, hi = (mid, hi) if circle_min_error(model, theta, mid, K) <= tolerance else (lo, mid)
-    return lo
+    return highest_frequency(lambda f: circle_min_error(model, theta, f, K) <= tolerance,
+                             f_max, rel_tol)

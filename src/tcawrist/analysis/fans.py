@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linprog
 
-from tcawrist.analysis.audit import _power_rows, circle_error_rows
+from tcawrist.analysis.audit import _power_rows, circle_error_rows, highest_frequency
 from tcawrist.analysis.reach import max_temperature_rise
 from tcawrist.model.fan import FanModel
 from tcawrist.model.wrist import WristModel
@@ -51,7 +51,9 @@ __all__ = [
 
 def circle_min_error_fans(model: WristModel, theta: float, freq_Hz: float,
                           max_gain: Any, K: int = 120, n_dir: int = 16,
-                          return_solution: bool = False) -> float | tuple[float, np.ndarray | None]:
+                          return_solution: bool = False,
+                          rows: tuple[np.ndarray, np.ndarray] | None = None
+                          ) -> float | tuple[float, np.ndarray | None]:
     """Least achievable maximum top-view error (rad) on the circle with fans of gain ``g_max``.
 
     The LP of :func:`~tcawrist.analysis.audit.circle_min_error` with each step's decay
@@ -59,7 +61,9 @@ def circle_min_error_fans(model: WristModel, theta: float, freq_Hz: float,
     docstring). ``max_gain`` is a scalar or one value per channel; ``math.inf`` lets the
     fans cool instantly (``a_f = 0``: only the heating is limited). With ``max_gain = 0`` the
     value is the passive audit's. With ``return_solution``, also return the optimal
-    temperature rises ``dT`` (K, 3) at the step instants (None when infeasible).
+    temperature rises ``dT`` (K, 3) at the step instants (None when infeasible). ``rows``:
+    the error rows of :func:`~tcawrist.analysis.audit.circle_error_rows` for these
+    ``theta``, ``freq_Hz``, ``K``, ``n_dir`` when the caller already has them.
     """
     p = model.params
     e = p.effective_tca()
@@ -70,7 +74,8 @@ def circle_min_error_fans(model: WristModel, theta: float, freq_Hz: float,
     dmax, Pmax = max_temperature_rise(p), p.max_power_W
     h = 1.0 / freq_Hz / K
     nv = 3 * K + 1
-    A_err, b_err = circle_error_rows(model, theta, freq_Hz, K, n_dir, nv)
+    A_err, b_err = (circle_error_rows(model, theta, freq_Hz, K, n_dir, nv) if rows is None
+                    else rows)
     Pm = _power_rows(lam, C, h, K, nv)  # P_k from the still-air step: <= P_max
     if np.all(g == 0):
         low = -Pm  # P_k >= 0: the passive audit's rows
@@ -102,19 +107,9 @@ def circle_frequency_limit_within_fans(model: WristModel, theta: float, toleranc
     top-view error of the circle below ``tolerance`` (rad); the search of
     :func:`~tcawrist.analysis.audit.circle_frequency_limit_within` on
     :func:`circle_min_error_fans`."""
-    def ok(f: float) -> bool:
-        return circle_min_error_fans(model, theta, f, max_gain, K) <= tolerance
-
-    lo = 1e-4
-    if not ok(lo):
-        return 0.0
-    hi = f_max
-    if ok(hi):
-        return hi
-    while (hi - lo) > rel_tol * lo:
-        mid = math.sqrt(lo * hi)
-        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
-    return lo
+    return highest_frequency(
+        lambda f: circle_min_error_fans(model, theta, f, max_gain, K) <= tolerance,
+        f_max, rel_tol)
 
 
 def required_fan_gain(model: WristModel, theta: float, tolerance: float, freq_Hz: float,
@@ -126,8 +121,10 @@ def required_fan_gain(model: WristModel, theta: float, tolerance: float, freq_Hz
     Returns 0 when passive cooling suffices and ``math.inf`` when even instant cooling
     (``g_max = inf``: the heating limit) does not; ``g_max_search`` when it lies beyond it.
     """
+    rows = circle_error_rows(model, theta, freq_Hz, K, 16, 3 * K + 1)  # gain-independent
+
     def ok(g: float) -> bool:
-        return circle_min_error_fans(model, theta, freq_Hz, g, K) <= tolerance
+        return circle_min_error_fans(model, theta, freq_Hz, g, K, rows=rows) <= tolerance
 
     if ok(0.0):
         return 0.0
