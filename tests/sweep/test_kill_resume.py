@@ -116,4 +116,6 @@ def test_kill_9_then_resume_gives_each_case_once(tmp_path: Path) -> None:
 def test_kill_9_then_resume_closed_loop(tmp_path: Path) -> None:
     from tcawrist.sweep.cases import run_scenario
 
-    _kill_and_resume(tmp_path, [], run_scenario, None, samples=6)
+    # 160 short closed loops (12 s of plant time, ~0.04 s each on 2 workers: ~3 s): the kill
+    # at the first flush (~1 s) comes mid-study even on a fast machine
+    _kill_and_resume(tmp_path, [], run_scenario, None, samples=40)
