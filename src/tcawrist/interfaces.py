@@ -46,12 +46,15 @@ class PlantSpec:
     n_modules : int
         Poses measured (wrist modules).
     n_channels : int
-        Heater channels.
+        Input channels: the heaters first, then ``n_fans`` fan commands.
     max_power_W : ndarray (n_channels,)
-        Largest power each channel can apply (W), after every limit of the actuator
-        chain (supply, duty caps).
+        Largest power each heater channel can apply (W), after every limit of the actuator
+        chain (supply, duty caps); for a fan channel, its largest duty (at most 1).
     realtime : bool
         True where time is real (the rig): controllers may then use wall-clock budgets.
+    n_fans : int
+        Fan channels, the last ``n_fans`` of the input: a PWM duty in ``[0, 1]`` each, not
+        a power (docs/fans.md). 0: no fans (every plant without a ``[fan]`` section).
     """
 
     dt: float
@@ -59,6 +62,12 @@ class PlantSpec:
     n_channels: int = 3
     max_power_W: np.ndarray = field(default_factory=lambda: np.full(3, np.inf))
     realtime: bool = False
+    n_fans: int = 0
+
+    @property
+    def n_heaters(self) -> int:
+        """Heater channels (the first ``n_channels - n_fans``)."""
+        return self.n_channels - self.n_fans
 
     def __post_init__(self) -> None:
         mp = np.asarray(self.max_power_W, float).reshape(-1)
@@ -70,6 +79,12 @@ class PlantSpec:
         object.__setattr__(self, "max_power_W", mp)
         if not self.dt > 0:
             raise ValueError(f"PlantSpec: dt must be > 0 s, got {self.dt}")
+        if not 0 <= self.n_fans < self.n_channels:
+            raise ValueError(f"PlantSpec: n_fans must be in [0, n_channels), got "
+                             f"{self.n_fans} of {self.n_channels} channels")
+        if self.n_fans and np.any(mp[self.n_heaters:] > 1):
+            raise ValueError(f"PlantSpec: a fan channel's largest duty is at most 1, got "
+                             f"{mp[self.n_heaters:].tolist()}")
 
 
 @runtime_checkable
