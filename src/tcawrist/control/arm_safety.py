@@ -50,10 +50,8 @@ class ArmThermalGuard(ThermalGuard):
     def __init__(self, arm: ArmParams, dt: float = 0.1, margin_K: float = 0.0,
                  conductance_scale: float = 1.0, thermal_mass_scale: float = 1.0) -> None:
         first = arm.modules[0].wrist
-        super().__init__(first, dt, margin_K, conductance_scale, thermal_mass_scale)
-        self.thermal = arm_thermal_step(arm, self.dt, conductance_scale, thermal_mass_scale)
-        self.n = self.thermal.lam.size
-        self.t_amb = self.thermal.ambient
+        super().__init__(first, dt, margin_K, conductance_scale, thermal_mass_scale,
+                         nominal=arm_thermal_step(arm, dt))
         self.t_max = min(m.wrist.supply.max_temperature_C for m in arm.modules)
         if not margin_K < self.t_max - self.t_amb:
             raise ValueError(f"ArmThermalGuard: margin_K must be below T_max - T_amb, got "

@@ -183,6 +183,24 @@ class ThermalEkf:
         """Estimated common thermal-mass scale (1 if not estimated)."""
         return float(self._x[self._im]) if self._im is not None else 1.0
 
+    def time_scale_bound(self, z: float = 3.0, margin: float = 0.05) -> float | None:
+        """An upper bound on the plant's thermal time constant relative to the model's.
+
+        ``tau / tau_model = m / s`` is what the pose observes (with ``lambda``'s and
+        ``C_th``'s scales ``s`` and ``m``); the bound is its estimate times
+        ``exp(z sigma) (1 + margin)``, ``sigma`` the EKF's standard deviation of
+        ``ln m - ln s``. Large while the filter is unsure (its initial spread gives ~3.5),
+        it shrinks as the scales are learned. ``None`` unless both scales are estimated.
+        :meth:`tcawrist.control.safety.ThermalGuard.set_time_scale` takes it.
+        """
+        if self._is is None or self._im is None:
+            return None
+        s, m = float(self._x[self._is]), float(self._x[self._im])
+        P = self.covariance
+        i, j = self._is, self._im
+        var = P[j, j] / (m * m) + P[i, i] / (s * s) - 2.0 * P[i, j] / (m * s)
+        return (m / s) * math.exp(z * math.sqrt(max(var, 0.0))) * (1.0 + margin)
+
     @property
     def output_offset(self) -> np.ndarray:
         """Estimated top-view offset (rad; zeros if not estimated)."""

@@ -420,6 +420,10 @@ def run_closed_loop(controller: Controller, plant: Plant, reference: Any, durati
     if attach is not None:
         attach(spec)
     applied_hook = getattr(controller, "applied", None)
+    # a controller that learns the plant's thermal time constant relaxes the guard
+    # (ThermalGuard.set_time_scale); the hint is taken only from a call that returned
+    time_hint = getattr(controller, "guard_time_scale", None)
+    learns = getattr(guard, "set_time_scale", None) if time_hint is not None else None
     preview_times = getattr(controller, "preview_times", None)
     if preview_times is not None:
         preview_times = np.asarray(preview_times, float).ravel()
@@ -519,8 +523,11 @@ def run_closed_loop(controller: Controller, plant: Plant, reference: Any, durati
             else:
                 ref = Reference(ref_th[idx].copy(), ref_ph[idx].copy(), preview)
             c0 = time.perf_counter()
+            hint = None
             try:
                 rec: StepRecord = controller(t, meas, ref)
+                if time_hint is not None:
+                    hint = time_hint()
                 try:
                     u = _controller_u(rec, n_ch)
                 except ValueError as exc:
@@ -541,6 +548,8 @@ def run_closed_loop(controller: Controller, plant: Plant, reference: Any, durati
             solve[k] = st
             status.append(stat)
             Ureq[k] = u
+            if learns is not None:
+                learns(hint)  # a failed controller (hint None): the guard's own model
             applied = np.asarray(plant.apply(guard.filter(u)), float)
             U[k] = applied
             guard.advance(applied)

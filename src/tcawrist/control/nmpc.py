@@ -40,6 +40,7 @@ from tcawrist.control.estimators import (
 from tcawrist.control.nmpc_config import AngleUnit, EstimatorKind, NmpcConfig, QpSolver
 from tcawrist.control.nmpc_ocp import CondensedOcp
 from tcawrist.control.nmpc_qp import DenseQp, QpError
+from tcawrist.control.safety import relaxed_conductance_scale
 from tcawrist.interfaces import PlantSpec
 from tcawrist.model.wrist import WristModel
 from tcawrist.params import WristParams
@@ -171,6 +172,17 @@ class NmpcController:
             description=f"{p.name} with the NMPC estimator's conductance x{s:.4f} and "
                         f"thermal mass x{m:.4f}")
 
+    def guard_time_scale(self) -> float | None:
+        """The estimator's upper bound on the plant's thermal time constant relative to the
+        model's (:meth:`~tcawrist.control.estimators.ThermalEkf.time_scale_bound`), for the
+        loop's guard; None unless this is the adaptive NMPC. The OCP plans inside the guard
+        that this bound relaxes (:func:`~tcawrist.control.safety.relaxed_conductance_scale`).
+        """
+        if self.config.estimator is not EstimatorKind.ADAPTIVE:
+            return None
+        bound = getattr(self.estimator, "time_scale_bound", None)
+        return None if bound is None else bound()
+
     def seed_temperatures(self, temperatures: np.ndarray) -> None:
         """Start the temperature estimate from ``temperatures`` (°C), e.g. a hot rig."""
         self.estimator.reset(np.asarray(temperatures, float))
@@ -186,6 +198,7 @@ class NmpcController:
         self.estimator.reset()
         if self.ocp.set_thermal_scales(1.0, 1.0):
             self.qp.set_constant(self.ocp.G, self._lbx, self._ubx)
+        self.ocp.set_guard_scale(self.config.guard_conductance_scale)
         self._plan: np.ndarray | None = None  # moves (N x 3) computed at _plan_t
         self._plan_t = 0.0
         self._u_sent: np.ndarray | None = None
@@ -251,9 +264,12 @@ class NmpcController:
         cfg = self.config
         ref = self._reference(reference)
         T = self.estimator.update(self._u_sent, measurement)
-        if cfg.estimator is EstimatorKind.ADAPTIVE and self.ocp.set_thermal_scales(
-                self.estimator.conductance_scale, self.estimator.thermal_mass_scale):
-            self.qp.set_constant(self.ocp.G, self._lbx, self._ubx)
+        if cfg.estimator is EstimatorKind.ADAPTIVE:
+            if self.ocp.set_thermal_scales(self.estimator.conductance_scale,
+                                           self.estimator.thermal_mass_scale):
+                self.qp.set_constant(self.ocp.G, self._lbx, self._ubx)
+            g = cfg.guard_conductance_scale
+            self.ocp.set_guard_scale(relaxed_conductance_scale(g, g, self.guard_time_scale()))
         th_m, ph_m = float(measurement[0]), float(measurement[1])
         z_meas = np.array([th_m * math.cos(ph_m), th_m * math.sin(ph_m)])
         z_model = self.ocp.top_view_of(T)

@@ -121,6 +121,9 @@ class CondensedOcp:
         self.temperature_limit = (model.params.supply.max_temperature_C
                                   if config.max_temperature_C is None
                                   else float(config.max_temperature_C))
+        #: the guard's conductance scale now (``config.guard_conductance_scale``, relaxed by a
+        #: learned time-constant bound: :meth:`set_guard_scale`)
+        self.guard_scale = float(config.guard_conductance_scale)
         self.max_temperature = self.limit_for_conductance(1.0)
         p, N = self.p, self.N
         self.scales = (1.0, 1.0)
@@ -144,12 +147,20 @@ class CondensedOcp:
         self.E, self.G, self.decay = condense(thermal, self.p, self.N)
         self.G3 = self.G.reshape(self.p, thermal.lam.size, -1)
 
-    def limit_for_conductance(self, conductance: float) -> float:
+    def limit_for_conductance(self, conductance: float, guard_scale: float | None = None
+                              ) -> float:
         """Temperature bound of the OCP (°C) when the model's conductance is scaled by
-        ``conductance`` and the guard's by ``config.guard_conductance_scale``."""
+        ``conductance`` and the guard's by ``guard_scale`` (default: the one in use,
+        :attr:`guard_scale`)."""
         t_amb = self.thermal.ambient
-        g = self.config.guard_conductance_scale
+        g = self.guard_scale if guard_scale is None else float(guard_scale)
         return t_amb + (self.temperature_limit - t_amb) * min(1.0, g / conductance)
+
+    def set_guard_scale(self, guard_scale: float) -> None:
+        """Plan inside a guard whose conductance scale is now ``guard_scale``."""
+        if guard_scale != self.guard_scale:
+            self.guard_scale = float(guard_scale)
+            self.max_temperature = self.limit_for_conductance(self.scales[0])
 
     def set_thermal_scales(self, conductance: float, thermal_mass: float) -> bool:
         """Predict with ``lambda -> conductance lambda`` and ``C_th -> thermal_mass C_th``.

@@ -31,7 +31,30 @@ import numpy as np
 from tcawrist.model.thermal import ThermalStep
 from tcawrist.params import WristParams
 
-__all__ = ["ThermalGuard", "ThermalMemory", "ThermalMemoryError"]
+__all__ = ["ThermalGuard", "ThermalMemory", "ThermalMemoryError", "relaxed_conductance_scale",
+           "MIN_TIME_SCALE"]
+
+#: Shortest plant time constant, relative to the model's, that a learned bound may claim
+#: (a conductance 4x the model's at the model's thermal mass: strong airflow).
+MIN_TIME_SCALE = 0.25
+
+
+def relaxed_conductance_scale(conductance_scale: float, thermal_mass_scale: float,
+                              time_scale: float | None) -> float:
+    """The guard's conductance scale once the plant's time constant is known to be short.
+
+    A guard whose thermal mass is ``thermal_mass_scale C_th`` (a lower bound on the plant's)
+    and whose time constant is ``time_scale tau`` (an upper bound on the plant's) bounds the
+    plant's temperature from above for every power sequence: where the two temperatures meet,
+    the guard's rises faster (smaller mass) and falls slower (longer time constant). Its
+    conductance is then ``thermal_mass_scale / time_scale`` of the model's. The result never
+    goes below the guard's own ``conductance_scale`` (a learned bound only relaxes the guard,
+    and only where the plant cools faster than the model); ``None`` or a non-finite bound
+    gives ``conductance_scale``; a bound below :data:`MIN_TIME_SCALE` counts as that.
+    """
+    if time_scale is None or not math.isfinite(time_scale) or time_scale <= 0:
+        return conductance_scale
+    return max(conductance_scale, thermal_mass_scale / max(time_scale, MIN_TIME_SCALE))
 
 
 class ThermalGuard:
@@ -52,6 +75,9 @@ class ThermalGuard:
     thermal_mass_scale
         Factor on the model's thermal masses (``<= 1``: the guard assumes they heat
         faster). :meth:`for_model_error` sets both from a relative model error.
+    nominal
+        The model's unscaled thermal step per channel (default: the wrist's three channels
+        of ``params``; an arm passes its 3N).
 
     Attributes
     ----------
@@ -64,7 +90,8 @@ class ThermalGuard:
     """
 
     def __init__(self, params: WristParams, dt: float = 0.1, margin_K: float = 0.0,
-                 conductance_scale: float = 1.0, thermal_mass_scale: float = 1.0) -> None:
+                 conductance_scale: float = 1.0, thermal_mass_scale: float = 1.0, *,
+                 nominal: ThermalStep | None = None) -> None:
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"ThermalGuard: dt must be > 0 s, got {dt}")
         if not 0 <= margin_K < params.supply.max_temperature_C - params.environment.ambient_C:
@@ -75,9 +102,17 @@ class ThermalGuard:
             if not 0 < v <= 1:
                 raise ValueError(f"ThermalGuard: {name} must be in (0, 1], got {v}")
         self.dt = float(dt)
-        nominal = ThermalStep.of(params, self.dt)
+        nominal = ThermalStep.of(params, self.dt) if nominal is None else nominal
+        self._nominal = nominal
+        self.conductance_scale = float(conductance_scale)
+        self.thermal_mass_scale = float(thermal_mass_scale)
         self.thermal = ThermalStep(nominal.lam * conductance_scale,
                                    nominal.c_th * thermal_mass_scale, nominal.ambient, self.dt)
+        #: the guard's own model; :attr:`thermal` is the one in use (relaxed by
+        #: :meth:`set_time_scale`)
+        self.base_thermal = self.thermal
+        #: the conductance scale in use (above ``conductance_scale`` after a learned bound)
+        self.active_conductance_scale = self.conductance_scale
         self.model_error = 1.0 - min(conductance_scale, thermal_mass_scale)
         self.n = self.thermal.lam.size
         self.t_amb = self.thermal.ambient
@@ -103,7 +138,10 @@ class ThermalGuard:
         return cls(params, dt, margin_K, 1.0 - error, 1.0 - error)
 
     def reset(self, temperatures: Any = None) -> None:
-        """Set the estimate (default: ambient) and clear the clip flags and count."""
+        """Set the estimate (default: ambient), return to the guard's own model (no learned
+        bound) and clear the clip flags and count."""
+        self.thermal = self.base_thermal
+        self.active_conductance_scale = self.conductance_scale
         if temperatures is None:
             self.temperatures = np.full(self.n, self.t_amb)
         else:
@@ -113,6 +151,26 @@ class ThermalGuard:
             self.temperatures = np.maximum(T, self.t_amb)
         self.clipped = np.zeros(self.n, dtype=bool)
         self.clip_count = 0
+
+    def set_time_scale(self, time_scale: float | None) -> None:
+        """Use a learned upper bound on the plant's thermal time constant (relative to the
+        model's), e.g. :meth:`tcawrist.control.estimators.ThermalEkf.time_scale_bound`.
+
+        The guard keeps its thermal mass (the lower bound on the plant's) and takes the
+        conductance of :func:`relaxed_conductance_scale`: more power where the plant is known
+        to cool faster than the model (airflow), never less than without the bound. ``None``
+        returns to the guard's own model. The estimate is kept: it was an upper bound of the
+        plant's temperature and the new model goes on from there. A tighter model is taken at
+        once, a looser one only once it moved by more than 1 %.
+        """
+        g = relaxed_conductance_scale(self.conductance_scale, self.thermal_mass_scale,
+                                      time_scale)
+        cur = self.active_conductance_scale
+        if g < cur or g > cur * 1.01:
+            nominal = self._nominal
+            self.thermal = ThermalStep(nominal.lam * g, nominal.c_th * self.thermal_mass_scale,
+                                       nominal.ambient, self.dt)
+            self.active_conductance_scale = g
 
     def set_power_limits(self, upper_W: Any) -> None:
         """Lower the per-channel power limit to what the plant can apply (W)."""
@@ -212,4 +270,4 @@ class ThermalMemory:
         elapsed = self.clock() - saved
         if elapsed < 0:  # clock went back: assume no cooling at all (safe side)
             elapsed = 0.0
-        return np.maximum(guard.thermal.cool(T, elapsed), guard.t_amb)
+        return np.maximum(guard.base_thermal.cool(T, elapsed), guard.t_amb)
