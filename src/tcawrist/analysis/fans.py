@@ -46,6 +46,8 @@ __all__ = [
     "circle_frequency_limit_within_fans",
     "required_fan_gain",
     "fan_bound",
+    "check_fan_gain",
+    "MAX_FAN_GAIN",
 ]
 
 
@@ -139,12 +141,36 @@ def required_fan_gain(model: WristModel, theta: float, tolerance: float, freq_Hz
     return hi
 
 
+#: Largest fan gain accepted anywhere (the ``[fan] max_gain`` range of :mod:`tcawrist.params`).
+MAX_FAN_GAIN = 20.0
+
+
+def check_fan_gain(max_gain: Any, option: str = "max_gain") -> float:
+    """``max_gain`` as a float in ``[0, MAX_FAN_GAIN]``.
+
+    Raises
+    ------
+    ValueError
+        Not a finite number in that range (the message names ``option``).
+    """
+    try:
+        g = float(max_gain)
+    except (TypeError, ValueError):
+        raise ValueError(f"{option}: expected a number, got {max_gain!r}") from None
+    if not (math.isfinite(g) and 0.0 <= g <= MAX_FAN_GAIN):
+        raise ValueError(f"{option}: the fan gain g_max must be a finite number in "
+                         f"[0, {MAX_FAN_GAIN:g}] (lambda = lambda_0 (1 + g_max) at full speed; "
+                         f"docs/fans.md), got {max_gain!r}")
+    return g
+
+
 @dataclass(frozen=True)
 class FanBoundReport:
     """Passive vs fan-limited circle frequency within the tolerance (SI units, Hz).
 
     ``limit_instant_cooling_Hz`` is the ceiling of any fan (instant cooling): beyond it the
-    heaters' ``P_max`` and ``T_max``, not the cooling, limit the circle.
+    heaters' ``P_max`` and ``T_max``, not the cooling, limit the circle. ``target_Hz`` and
+    ``gain_for_target`` are NaN when the gain search was not asked for.
     """
 
     params: str
@@ -157,6 +183,12 @@ class FanBoundReport:
     target_Hz: float
     gain_for_target: float
 
+    @property
+    def ratio(self) -> float:
+        """``fan_limit_Hz / passive_limit_Hz`` (NaN when the circle is beyond the reach)."""
+        return self.fan_limit_Hz / self.passive_limit_Hz if self.passive_limit_Hz > 0 \
+            else math.nan
+
     def as_dict(self) -> dict:
         """Plain dict (JSON-ready; an unreachable gain is ``inf``)."""
         return asdict(self)
@@ -164,11 +196,15 @@ class FanBoundReport:
 
 def fan_bound(params: WristParams, max_gain: float | None = None,
               circle_theta_deg: float = 15.0, tolerance_frac: float = 0.2,
-              target_Hz: float = 0.12, K: int = 120, rel_tol: float = 0.02) -> FanBoundReport:
+              target_Hz: float | None = 0.12, K: int = 120, rel_tol: float = 0.02,
+              passive_limit_Hz: float | None = None) -> FanBoundReport:
     """Audit the circle with fans: passive limit, fan limit, instant-cooling ceiling, and the
     gain that reaches ``target_Hz``.
 
     ``max_gain`` defaults to the parameter set's ``[fan] max_gain``, else 0.7 (docs/fans.md).
+    ``target_Hz = None`` skips the gain search (NaN in the report). ``passive_limit_Hz``: the
+    passive limit when the caller already has it for the same circle, tolerance, ``K`` and
+    ``rel_tol`` (the audit's ``circle_frequency_limit_within_Hz``); it is not recomputed.
     """
     if max_gain is None:
         fan = FanModel.of(params)
@@ -176,15 +212,17 @@ def fan_bound(params: WristParams, max_gain: float | None = None,
     model = WristModel(params)
     th = math.radians(circle_theta_deg)
     tol = math.radians(tolerance_frac * circle_theta_deg)
+    passive = (circle_frequency_limit_within_fans(model, th, tol, 0.0, rel_tol=rel_tol, K=K)
+               if passive_limit_Hz is None else float(passive_limit_Hz))
     return FanBoundReport(
         params=params.name, circle_theta_deg=circle_theta_deg,
         tolerance_deg=tolerance_frac * circle_theta_deg, max_gain=float(max_gain),
-        passive_limit_Hz=circle_frequency_limit_within_fans(model, th, tol, 0.0, rel_tol=rel_tol,
-                                                            K=K),
+        passive_limit_Hz=passive,
         fan_limit_Hz=circle_frequency_limit_within_fans(model, th, tol, max_gain,
                                                         rel_tol=rel_tol, K=K),
         limit_instant_cooling_Hz=circle_frequency_limit_within_fans(
             model, th, tol, math.inf, rel_tol=rel_tol, K=K),
-        target_Hz=target_Hz,
-        gain_for_target=required_fan_gain(model, th, tol, target_Hz, K=K),
+        target_Hz=math.nan if target_Hz is None else float(target_Hz),
+        gain_for_target=(math.nan if target_Hz is None
+                         else required_fan_gain(model, th, tol, target_Hz, K=K)),
     )

@@ -244,7 +244,8 @@ def simulate(
 #: inside its commands, so ``tcawrist --help`` stays instant.
 COMMAND_MODULES = ("tcawrist.cli.show", "tcawrist.cli.track", "tcawrist.cli.audit",
                    "tcawrist.cli.identify", "tcawrist.cli.rig", "tcawrist.cli.reproduce",
-                   "tcawrist.cli.sweep", "tcawrist.cli.arm")
+                   "tcawrist.cli.sweep", "tcawrist.cli.arm",
+                   "tcawrist.cli.bandwidth")
 
 
 def _register_commands() -> None:

@@ -17,7 +17,7 @@ plant's temperatures to the PID (which needs none) but not to the NMPC's estimat
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 from tcawrist.control.loop import ClosedLoopResult
@@ -25,7 +25,8 @@ from tcawrist.experiments.scenario import ControllerKind, LeadIn, Scenario
 from tcawrist.params import WristParams
 
 __all__ = ["Case", "LeadIn", "TRACK_SIZES", "SizeFamily", "track_options", "run_case",
-           "matrix_cases", "bandwidth_search", "workspace_runs", "LOADS_G", "CASE_CONTROLLERS"]
+           "matrix_cases", "bandwidth_search", "bandwidth_trials_bound", "OnTrial",
+           "workspace_runs", "LOADS_G", "CASE_CONTROLLERS"]
 
 
 class SizeFamily:
@@ -105,9 +106,24 @@ def matrix_cases(controllers: Iterable[str] = ("nmpc", "pid"),
             for t in ("circle", "square", "star") for c in controllers]
 
 
-def bandwidth_search(p: WristParams, controller: str = "nmpc", theta_deg: float = 15.0,
-                     tolerance_frac: float = 0.2, f_lo: float = 0.005, f_hi: float = 0.2,
-                     rel_tol: float = 0.05, cycles: float = 2.0) -> tuple[float, list]:
+#: ``on_trial(trial, result)``: called after each trial of :func:`bandwidth_search` with
+#: ``(f, max_error_deg, ok, fallbacks, guard_clips)`` and the run's ``ClosedLoopResult``.
+OnTrial = Callable[[tuple[float, float, bool, int, int], ClosedLoopResult], None]
+
+
+def bandwidth_trials_bound(f_lo: float = 0.005, f_hi: float = 0.2,
+                           rel_tol: float = 0.05) -> int:
+    """Most trials :func:`bandwidth_search` runs for a bracket (the first at ``f_lo``, then
+    one per halving of the log-bracket until ``f_hi / f_lo <= 1 + rel_tol``)."""
+    ratio = math.log(f_hi / f_lo) / math.log1p(rel_tol)
+    return 1 + max(0, math.ceil(math.log2(ratio) - 1e-12)) if ratio > 1 else 1
+
+
+def bandwidth_search(p: WristParams, controller: str | ControllerKind = "nmpc",
+                     theta_deg: float = 15.0, tolerance_frac: float = 0.2,
+                     f_lo: float = 0.005, f_hi: float = 0.2, rel_tol: float = 0.05,
+                     cycles: float = 2.0, plant: WristParams | None = None,
+                     on_trial: OnTrial | None = None) -> tuple[float, list]:
     """Highest frequency of the circle ``theta``, ``phi = 2 pi f t`` the closed loop tracks.
 
     "Tracks" = the largest top-view error over the second cycle is at most
@@ -117,11 +133,17 @@ def bandwidth_search(p: WristParams, controller: str = "nmpc", theta_deg: float 
     for the lead-in. Bisection in log-frequency; returns the frequency and the trials
     ``[(f, max_error_deg, ok, fallbacks, guard_clips), ...]`` (the last two: the loop's
     controller fallbacks and thermal-guard clips of that run).
+
+    ``controller`` is a reproduction label (:data:`CASE_CONTROLLERS`: ``nmpc`` is the
+    paper's NMPC there) or a :class:`ControllerKind`; ``plant`` the plant's parameter set
+    (``None``: the twin of ``p``, as everywhere in the reproduction). At most
+    :func:`bandwidth_trials_bound` trials run.
     """
+    kind = controller if isinstance(controller, ControllerKind) else CASE_CONTROLLERS[controller]
     trials = []
 
     def ok(f: float) -> bool:
-        sc = Scenario(model=p, controller=CASE_CONTROLLERS[controller], trajectory="bandwidth",
+        sc = Scenario(model=p, plant=plant, controller=kind, trajectory="bandwidth",
                       trajectory_options=(("theta_deg", theta_deg), ("frequency_hz", f),
                                           ("cycles", cycles)), lead_in_s=LEAD_IN_S)
         res = sc.run().result
@@ -129,6 +151,8 @@ def bandwidth_search(p: WristParams, controller: str = "nmpc", theta_deg: float 
         err = math.degrees(m.topview_me)
         good = err <= tolerance_frac * theta_deg
         trials.append((f, err, good, int(res.fallbacks), int(res.guard_clips)))
+        if on_trial is not None:
+            on_trial(trials[-1], res)
         return good
 
     if not ok(f_lo):
