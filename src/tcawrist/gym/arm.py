@@ -58,6 +58,14 @@ from gymnasium import spaces
 from tcawrist.arm_params import ArmParams, load_arm
 from tcawrist.control.arm_references import TaskReference, make_arm_reference
 from tcawrist.control.arm_safety import ArmThermalGuard
+from tcawrist.gym.common import (
+    check_non_negative,
+    check_positive,
+    check_preview,
+    guarded_step,
+    heat_penalty,
+    merge_options,
+)
 from tcawrist.model import kinematics as kin
 from tcawrist.model.arm import ArmModel
 from tcawrist.sim.arm_plant import ArmPlant
@@ -177,21 +185,13 @@ class ArmEnvConfig:
                                             for k in SPREAD_SCALES})
         object.__setattr__(self, "payload_g", _range("payload_g", self.payload_g))
         object.__setattr__(self, "imu_noise_deg", _range("imu_noise_deg", self.imu_noise_deg))
-        for name in ("error_scale_mm", "heat_margin_K", "dt_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"ArmEnvConfig.{name} must be > 0, got {v}")
-        for name in ("power_weight", "heat_weight", "overheat_cost", "lead_in_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"ArmEnvConfig.{name} must be >= 0, got {v}")
+        check_positive(self, "error_scale_mm", "heat_margin_K", "dt_s")
+        check_non_negative(self, "power_weight", "heat_weight", "overheat_cost", "lead_in_s")
         if self.duration_s is not None and not (math.isfinite(self.duration_s)
                                                 and self.duration_s > 0):
             raise ValueError(f"ArmEnvConfig.duration_s must be > 0 s or None, got "
                              f"{self.duration_s}")
-        if any(not (math.isfinite(p) and p > 0) for p in self.preview_s):
-            raise ValueError(f"ArmEnvConfig.preview_s must be times > 0 s, got "
-                             f"{self.preview_s}")
+        check_preview(self)
         if self.substeps < 1:
             raise ValueError(f"ArmEnvConfig.substeps must be >= 1, got {self.substeps}")
 
@@ -228,14 +228,8 @@ class ArmEnv(gymnasium.Env):
 
     def __init__(self, config: ArmEnvConfig | None = None, *,
                  render_mode: str | None = None, **options: Any) -> None:
-        cfg = config if config is not None else ArmEnvConfig()
-        if options:
-            known = {f.name for f in dataclasses.fields(ArmEnvConfig)}
-            unknown = sorted(set(options) - known)
-            if unknown:
-                raise TypeError(f"ArmEnv: unknown option(s) {unknown} (known: "
-                                f"{', '.join(sorted(known))})")
-            cfg = dataclasses.replace(cfg, **options)
+        cfg = merge_options("ArmEnv", config if config is not None else ArmEnvConfig(),
+                            options)
         if render_mode is not None:
             raise ValueError(f"ArmEnv: render_mode must be None, got {render_mode!r}")
         self.config = cfg
@@ -441,16 +435,9 @@ class ArmEnv(gymnasium.Env):
         if self._k >= self._end:
             raise RuntimeError("ArmEnv.step: the episode has ended; call reset()")
         cfg, n = self.config, self.n_modules
-        a = np.asarray(action, dtype=float).reshape(3 * n)
-        u = np.minimum(np.maximum(a, 0.0), 1.0) * self._p_max
-        if not np.isfinite(u).all():  # NaN: no power on that channel
-            u = np.where(np.isfinite(u), u, 0.0)
         guard, plant = self.guard, self.plant
-        if cfg.safety_guard:
-            u = guard.filter(u)
-        applied = plant.apply(u)
-        if self._use_guard:
-            guard.advance(applied)
+        applied = guarded_step(action, self._p_max, guard, plant, cfg.safety_guard,
+                               self._use_guard)
         self._meas = np.asarray(plant.advance(), float)
         x = plant.x_internal
         self._k += 1
@@ -464,10 +451,8 @@ class ArmEnv(gymnasium.Env):
         reward = -err_mm / cfg.error_scale_mm
         if cfg.power_weight:
             reward -= cfg.power_weight * float(applied @ self._inv_p_max) / (3 * n)
-        over = T - self._t_soft
-        if cfg.heat_weight and over.max() > 0:
-            reward -= cfg.heat_weight * float(np.sum(
-                (np.maximum(over, 0.0) / cfg.heat_margin_K) ** 2))
+        if cfg.heat_weight:
+            reward -= cfg.heat_weight * heat_penalty(T, self._t_soft, cfg.heat_margin_K)
         terminated = bool(np.any(T > self._t_max))
         if terminated:
             reward -= cfg.overheat_cost * (self._end - k)

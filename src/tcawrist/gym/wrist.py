@@ -58,6 +58,14 @@ from gymnasium import spaces
 
 from tcawrist.control.safety import ThermalGuard
 from tcawrist.experiments.scenario import Scenario, Start
+from tcawrist.gym.common import (
+    check_non_negative,
+    check_positive,
+    check_preview,
+    guarded_step,
+    heat_penalty,
+    merge_options,
+)
 from tcawrist.model import WristModel
 from tcawrist.model.kinematics import top_view
 from tcawrist.model.statics import settled_rest_state
@@ -187,17 +195,9 @@ class WristEnvConfig:
     def __post_init__(self) -> None:
         object.__setattr__(self, "preview_s", tuple(float(p) for p in self.preview_s))
         object.__setattr__(self, "scenario", dict(self.scenario))
-        for name in ("error_scale_deg", "heat_margin_K"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"WristEnvConfig.{name} must be > 0, got {v}")
-        for name in ("power_weight", "heat_weight", "overheat_cost"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"WristEnvConfig.{name} must be >= 0, got {v}")
-        if any(not (math.isfinite(p) and p > 0) for p in self.preview_s):
-            raise ValueError(f"WristEnvConfig.preview_s must be times > 0 s, got "
-                             f"{self.preview_s}")
+        check_positive(self, "error_scale_deg", "heat_margin_K")
+        check_non_negative(self, "power_weight", "heat_weight", "overheat_cost")
+        check_preview(self)
         if self.substeps < 1:
             raise ValueError(f"WristEnvConfig.substeps must be >= 1, got {self.substeps}")
         bad = [k for k in self.scenario
@@ -246,14 +246,8 @@ class WristEnv(gymnasium.Env):
 
     def __init__(self, config: WristEnvConfig | None = None, *,
                  render_mode: str | None = None, **options: Any) -> None:
-        cfg = config if config is not None else WristEnvConfig()
-        if options:
-            known = {f.name for f in dataclasses.fields(WristEnvConfig)}
-            unknown = sorted(set(options) - known)
-            if unknown:
-                raise TypeError(f"WristEnv: unknown option(s) {unknown} (known: "
-                                f"{', '.join(sorted(known))})")
-            cfg = dataclasses.replace(cfg, **options)
+        cfg = merge_options("WristEnv", config if config is not None else WristEnvConfig(),
+                            options)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"WristEnv: render_mode must be None or one of "
                              f"{self.metadata['render_modes']}, got {render_mode!r}")
@@ -428,16 +422,9 @@ class WristEnv(gymnasium.Env):
         if self._k >= self._n:
             raise RuntimeError("WristEnv.step: the episode has ended; call reset()")
         cfg = self.config
-        a = np.asarray(action, dtype=float).reshape(3)
-        u = np.minimum(np.maximum(a, 0.0), 1.0) * self._p_max
-        if not np.isfinite(u).all():  # NaN: no power on that channel
-            u = np.where(np.isfinite(u), u, 0.0)
         guard, plant = self.guard, self.plant
-        if cfg.safety_guard:
-            u = guard.filter(u)
-        applied = plant.apply(u)
-        if self._use_guard:
-            guard.advance(applied)
+        applied = guarded_step(action, self._p_max, guard, plant, cfg.safety_guard,
+                               self._use_guard)
         self._meas = plant.advance()
         x = plant.state
         self._k += 1
@@ -447,15 +434,13 @@ class WristEnv(gymnasium.Env):
         rx, ry = self._ref_xy[k]
         th, ph = float(x[0]), float(x[1])
         err_deg = math.hypot(th * math.cos(ph) - rx, th * math.sin(ph) - ry) * _RAD2DEG
-        T1, T2, T3 = float(x[4]), float(x[5]), float(x[6])
-        t_hot = max(T1, T2, T3)
+        T = x[4:7]
+        t_hot = float(T.max())
         reward = -err_deg / cfg.error_scale_deg
         if cfg.power_weight:
             reward -= cfg.power_weight * float(applied @ self._inv_p_max) / 3.0
         if cfg.heat_weight and t_hot > self._t_soft:
-            m = cfg.heat_margin_K
-            reward -= cfg.heat_weight * sum(max(0.0, (T - self._t_soft) / m) ** 2
-                                            for T in (T1, T2, T3))
+            reward -= cfg.heat_weight * heat_penalty(T, self._t_soft, cfg.heat_margin_K)
         terminated = t_hot > self._t_max
         if terminated:
             reward -= cfg.overheat_cost * (self._n - k)
