@@ -1,5 +1,9 @@
 """`tcawrist identify`: fit TCA and wrist parameters to an open-loop log.
 
+``--fit fan_gain[,fan_exponent]`` fits the ``[fan]`` section instead, to a log of fan
+steps (:func:`tcawrist.ident.fans.identify_fans`): from measured temperatures where the log
+has them, else from the pose through the model's static map.
+
 Heavy imports live inside the command so that ``tcawrist --help`` stays instant.
 
 Outputs follow one rule: every output path is checked before the fit (not the input, not
@@ -197,7 +201,8 @@ def identify_command(
         "--fit", help="Parameters to fit, comma-separated: k, b, c, C_th, lam (common to the "
         "three TCAs) or per TCA k1, c2, C_th3, lam1 ...; M (plate mass); friction, kappa "
         "(twin effects). Default: c,C_th from the pose alone, c,C_th,lam when the log has "
-        "measured temperatures.")] = None,
+        "measured temperatures. fan_gain (and fan_exponent): the [fan] section's gain from "
+        "a log of fan steps, on its own (docs/identification.md).")] = None,
     fix: Annotated[str, typer.Option("--fix", help="Parameters to hold at the start value "
                                      "(removed from the fitted set), e.g. k,b.")] = "",
     pose: Annotated[str, typer.Option(
@@ -257,6 +262,10 @@ def identify_command(
                        ("--plot", plot, ".png")], [log], overwrite)
     except OutputError as exc:
         _fail(str(exc))
+    names = [n.strip() for n in (fit or "").split(",") if n.strip()]
+    if any(n.startswith("fan_") for n in names):
+        identify_fans_command(log, params, names, pose, out, report, plot, overwrite)
+        return
     try:
         pose_src = PoseSource.parse(pose)
         cons = None if consider is None else parse_consider(consider)
@@ -291,6 +300,91 @@ def identify_command(
     print_result(res, log.name)
     typer.echo(f"{res.solution.iterations} Gauss-Newton iterations, {res.runtime_s:.1f} s; "
                f"wrote {out}, {report}, {plot}")
+
+
+def identify_fans_command(log: Path, params: str, names: Sequence[str], pose: str, out: Path,
+                          report: Path, plot: Path, overwrite: bool) -> None:
+    """``tcawrist identify LOG --fit fan_gain[,fan_exponent]``: the fan fit of a fan-step log.
+
+    The outputs were checked by the caller. Everything but the fan is held at ``--params``
+    (identify the still-air constants first); the fitted TOML is that set with its
+    ``[fan]`` section's fitted values.
+    """
+    import json
+
+    import numpy as np
+    from rich.console import Console
+    from rich.table import Table
+
+    from tcawrist import params as pmod
+    from tcawrist.cli.outputs import Staged
+    from tcawrist.ident.fans import FAN_PARAMETERS, FanFitError, identify_fans, read_fan_log
+    from tcawrist.ident.logs import PoseSource
+    from tcawrist.sim.result import LogError
+    from tcawrist.viz.report_figures import fig_fan_fit
+
+    other = [n for n in names if n not in FAN_PARAMETERS]
+    if other:
+        _fail(f"--fit: {', '.join(other)} with the fan: the fan is fitted on its own, after "
+              f"the still-air constants; fit {', '.join(other)} first from a log without fan "
+              f"steps, then --fit fan_gain with --params FITTED.toml")
+    try:
+        pose_src = PoseSource.parse(pose)
+        start = pmod.load(params)
+    except pmod.ParameterError as exc:
+        _fail(str(exc))
+    except ValueError as exc:
+        _fail(str(exc))
+    try:
+        data = read_fan_log(log, pose_src)
+    except LogError as exc:
+        _fail(str(exc))
+    typer.echo(f"fitting {', '.join(names)} of {log.name} ({data.t.size} samples) ...")
+    try:
+        res = identify_fans(data, start, names)
+    except FanFitError as exc:
+        _fail(f"{log}: {exc}")
+    fitted = res.params.replace(
+        name=out.stem, description=f"identified from {log.name} starting from '{start.name}' "
+                                   f"(fitted: {', '.join(res.names)}, {res.method})")
+    doc = {"log": str(log), "start": start.name, "output": str(out),
+           "pose_source": data.meta.get("pose_source"),
+           "temperatures": data.meta.get("temperatures"), **res.to_dict()}
+    if res.method == "temperatures":
+        labels, unit, scale = ["T1", "T2", "T3"], "°C", 1.0
+    else:
+        labels, unit, scale = ["θ cos φ", "θ sin φ"], "°", 57.29577951308232
+    with Staged([out, report, plot], overwrite=overwrite) as st:
+        st.path(out).write_text(pmod.to_toml(fitted), encoding="utf-8")
+        pmod.load(st.path(out))  # the file must read back
+        st.path(report).write_text(json.dumps(doc, indent=2, allow_nan=True) + "\n",
+                                   encoding="utf-8")
+        fig_fan_fit(res.t, scale * res.measured, scale * res.predicted_start,
+                    scale * res.predicted_fitted, labels, unit, data.duties, st.path(plot),
+                    f"{log.name}: fitted {', '.join(res.names)} from the {res.method}")
+    f = res.fit
+    table = Table(title=f"fan identified from {log.name} ({f.n_samples} samples, from the "
+                        f"{res.method})")
+    for col in ("parameter", "start", "fitted", f"{100 * f.level:g} % interval"):
+        table.add_column(col)
+    table.add_row("fan_gain (g_max)", f"{start.fan.max_gain:.5g}", f"{f.max_gain:.5g}",
+                  f"{f.max_gain_interval[0]:.5g} .. {f.max_gain_interval[1]:.5g}")
+    if f.exponent_interval is not None:
+        table.add_row("fan_exponent (m)", f"{start.fan.exponent:.5g}", f"{f.exponent:.5g}",
+                      f"{f.exponent_interval[0]:.5g} .. {f.exponent_interval[1]:.5g}")
+    Console().print(table)
+    err_unit = "K" if res.method == "temperatures" else "deg"
+    conv = 1.0 if res.method == "temperatures" else scale
+    typer.echo(f"RMS error: start {conv * res.rmse_start:.4g} {err_unit}, fitted "
+               f"{conv * res.rmse_fitted:.4g} {err_unit}"
+               + (f"; heat-force scale {f.heat_scale:.4f}, IMU offset "
+                  f"{np.degrees(f.offset_rad)[0]:.3f}, {np.degrees(f.offset_rad)[1]:.3f} deg"
+                  if res.method == "pose" else ""))
+    typer.echo(f"held at '{start.name}': everything but the fan's "
+               f"{'gain and exponent' if f.exponent_interval is not None else 'gain'}")
+    for w in res.warnings:
+        typer.secho(f"warning: {w}", fg=typer.colors.YELLOW, err=True)
+    typer.echo(f"wrote {out}, {report}, {plot}")
 
 
 def register(app: typer.Typer) -> None:

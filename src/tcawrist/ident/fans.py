@@ -31,7 +31,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -40,8 +41,12 @@ from scipy.stats import norm
 from tcawrist.model.fan import FanModel, simulate_thermal
 from tcawrist.model.thermal import ThermalStep
 
+if TYPE_CHECKING:
+    from tcawrist.params import WristParams
+
 __all__ = ["FanGainFit", "FanPoseFit", "fan_step_inputs", "fit_fan_gain",
-           "fit_fan_gain_pose", "static_top_view", "FanFitError"]
+           "fit_fan_gain_pose", "static_top_view", "FanFitError", "FAN_PARAMETERS",
+           "FanLog", "read_fan_log", "FanIdentification", "identify_fans"]
 
 
 @dataclass(frozen=True)
@@ -337,3 +342,240 @@ def fit_fan_gain_pose(z_meas: Any, P: Any, v: Any, step: ThermalStep, prior: Fan
         else None,
         heat_scale=float(res.x[n_th]), offset_rad=res.x[n_th + 1:n_th + 3].copy(),
         rms_rad=float(np.sqrt(np.mean(r * r))), level=level, n_samples=int(z_meas.shape[0]))
+
+
+# ----------------------------------------------------------------------- from a log file
+#: The names ``tcawrist identify --fit`` takes for the fan: ``[fan] max_gain`` and
+#: ``[fan] exponent``.
+FAN_PARAMETERS = ("fan_gain", "fan_exponent")
+
+
+@dataclass(frozen=True, eq=False)
+class FanLog:
+    """What a fan-step log holds for the fan fit (SI units).
+
+    Attributes
+    ----------
+    t : ndarray (n,)
+        Time (s).
+    top_view : ndarray (n, 2)
+        Pose as ``theta (cos phi, sin phi)`` (rad), measured where the log has it.
+    temperatures : ndarray (n, 3) or None
+        Measured temperatures (°C); None where the log measured none.
+    powers : ndarray (n, 3)
+        Heater powers applied from ``t[k]`` on (W).
+    duties : ndarray (n, n_fans)
+        Fan duties applied from ``t[k]`` on (0..1).
+    meta : dict
+        ``source``, ``pose_source``, ``temperatures`` and ``temperatures_note`` (as
+        :func:`tcawrist.ident.logs.read_ident_log` says).
+    """
+
+    t: np.ndarray
+    top_view: np.ndarray
+    temperatures: np.ndarray | None
+    powers: np.ndarray
+    duties: np.ndarray
+    meta: dict[str, Any]
+
+
+def read_fan_log(path: str | Path, pose: Any = "auto") -> FanLog:
+    """Read a log of fan steps: the columns of :func:`~tcawrist.ident.logs.read_ident_log`
+    (time, pose, temperatures where measured, powers) and the applied fan duties
+    ``fan1_duty ...`` (the log schema, :mod:`tcawrist.sim.result`).
+
+    Raises
+    ------
+    LogError
+        As :func:`read_ident_log`; also no fan duty column, a duty that is not a finite
+        number in [0, 1].
+    """
+    from tcawrist.ident.logs import _batches, _header, read_ident_log
+    from tcawrist.sim.result import LogError
+
+    path = Path(path)
+    res = read_ident_log(path, pose)
+    header = _header(path)
+    cols = []
+    while f"fan{len(cols) + 1}_duty" in header:
+        cols.append(f"fan{len(cols) + 1}_duty")
+    if not cols:
+        raise LogError(f"{path}: no fan duty columns (fan1_duty ...): a log of fan steps "
+                       f"records the duties the fans ran at (a plant with a [fan] section "
+                       f"logs them)")
+    parts: dict[str, list[np.ndarray]] = {c: [] for c in cols}
+    for batch, _ in _batches(path, cols, float(path.stat().st_size)):
+        for c in cols:
+            parts[c].append(batch.column(c).to_numpy(zero_copy_only=False).astype(float))
+    V = np.column_stack([np.concatenate(parts[c]) for c in cols])
+    if V.shape[0] != res.t.size:
+        raise LogError(f"{path}: {V.shape[0]} rows of fan duties for {res.t.size} rows of "
+                       f"pose and power")
+    bad = ~(np.isfinite(V) & (V >= 0.0) & (V <= 1.0))
+    if bad.any():
+        row, col = np.argwhere(bad)[0]
+        raise LogError(f"{path}: {cols[col]} at data row {row + 1} is {V[row, col]!r}, not "
+                       f"a duty in [0, 1]")
+    th, ph = res.x[:, 0], res.x[:, 1]
+    z = np.column_stack([th * np.cos(ph), th * np.sin(ph)])
+    T = res.x[:, 4:7] if res.meta.get("temperatures") == "measured" else None
+    meta = {k: res.meta[k] for k in ("source", "pose_source", "temperatures",
+                                     "temperatures_note") if k in res.meta}
+    return FanLog(res.t.copy(), z, None if T is None else T.copy(), res.u.copy(), V, meta)
+
+
+@dataclass(frozen=True, eq=False)
+class FanIdentification:
+    """The fan fit of one log: what was fitted, how, and how well it predicts.
+
+    Attributes
+    ----------
+    method : str
+        ``"temperatures"`` (measured temperatures, :func:`fit_fan_gain`) or ``"pose"``
+        (the pose through the static map, :func:`fit_fan_gain_pose`).
+    names : tuple of str
+        Fitted names (:data:`FAN_PARAMETERS`).
+    fit : FanGainFit or FanPoseFit
+        The estimates and their intervals.
+    params : WristParams
+        The start set with its ``[fan]`` section's fitted values.
+    t : ndarray (n,)
+        Time (s).
+    measured, predicted_start, predicted_fitted : ndarray (n, 3) or (n, 2)
+        The fitted signal (°C, or the top view in rad), measured and predicted by the start
+        and the fitted fan from the same initial state.
+    rmse_start, rmse_fitted : float
+        Their RMS errors (K, or rad per top-view component).
+    warnings : tuple of str
+        Weak intervals, a heat-force scale far from 1.
+    """
+
+    method: str
+    names: tuple[str, ...]
+    fit: FanGainFit | FanPoseFit
+    params: WristParams
+    t: np.ndarray
+    measured: np.ndarray
+    predicted_start: np.ndarray
+    predicted_fitted: np.ndarray
+    rmse_start: float
+    rmse_fitted: float
+    warnings: tuple[str, ...]
+
+    @property
+    def unit(self) -> str:
+        """Unit of the fitted signal and its RMSE (``K`` or ``rad``)."""
+        return "K" if self.method == "temperatures" else "rad"
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready report (intervals at the fit's level)."""
+        f = self.fit
+        out: dict[str, Any] = {
+            "method": self.method, "fitted": list(self.names), "level": f.level,
+            "max_gain": f.max_gain, "max_gain_interval": list(f.max_gain_interval),
+            "exponent": f.exponent,
+            "exponent_interval": None if f.exponent_interval is None
+            else list(f.exponent_interval),
+            "n_samples": f.n_samples, "rmse_unit": self.unit,
+            "rmse_start": self.rmse_start, "rmse_fitted": self.rmse_fitted,
+            "warnings": list(self.warnings)}
+        if isinstance(f, FanPoseFit):
+            out.update({"heat_scale": f.heat_scale,
+                        "offset_deg": np.degrees(f.offset_rad).tolist(),
+                        "rms_deg": float(np.degrees(f.rms_rad))})
+        else:
+            out.update({"initial_temperature_C": f.initial_temperature_C.tolist(),
+                        "rms_K": f.rms_K})
+        return out
+
+
+def identify_fans(log: FanLog, start: WristParams, names: Any, level: float = 0.95,
+                  model: Any | None = None) -> FanIdentification:
+    """Fit the fan gain (and exponent) of ``start``'s ``[fan]`` section to a fan-step log.
+
+    From the measured temperatures where the log has them in full, else from the pose
+    through the static map of ``start`` (``model``: its :class:`~tcawrist.model.WristModel`
+    when the caller has it). Everything else of ``start`` is held: identify the still-air
+    constants first, from a log without fan steps.
+
+    Raises
+    ------
+    FanFitError
+        ``start`` has no ``[fan]`` section, the log's fan count differs from it, an unknown
+        name, an unevenly sampled log, ``fan_exponent`` without steps at two duties, or
+        what :func:`fit_fan_gain` / :func:`fit_fan_gain_pose` refuse.
+    """
+    names = tuple(dict.fromkeys(str(n).strip() for n in names))
+    bad = [n for n in names if n not in FAN_PARAMETERS]
+    if bad or "fan_gain" not in names:
+        raise FanFitError(f"--fit: the fan fit takes {', '.join(FAN_PARAMETERS)} (fan_gain "
+                          f"always), got {', '.join(names)}")
+    prior = FanModel.of(start)
+    if prior is None:
+        raise FanFitError(f"--params: '{start.name}' has no [fan] section; add one with the "
+                          f"fans' placement and spin-up time (docs/fans.md): the fit starts "
+                          f"from its max_gain and holds the rest")
+    nf = log.duties.shape[1]
+    if nf != prior.count:
+        raise FanFitError(f"the log has {nf} fan duty column(s), the [fan] section of "
+                          f"'{start.name}' has {prior.count} fan(s) "
+                          f"({prior.placement.value}); use a start set of the same placement")
+    t = log.t
+    if t.size < 21:
+        raise FanFitError(f"the log has {t.size} samples; a fan step needs a few thermal "
+                          f"time constants of samples")
+    dt = np.diff(t)
+    h = float(np.median(dt))
+    if np.max(np.abs(dt - h)) > 1e-3 * h:
+        raise FanFitError(f"the fan fit needs a uniformly sampled log (steps of {h:g} s "
+                          f"vary by up to {float(np.max(np.abs(dt - h))):.3g} s); resample it")
+    fit_m = "fan_exponent" in names
+    V = log.duties[:-1]
+    if fit_m and np.unique(np.round(V[V > 0.02], 3)).size < 2:
+        raise FanFitError("fan_exponent needs fan steps at two or more duties (one duty "
+                          "identifies fan_gain only); fit --fit fan_gain")
+    P = log.powers[:-1]
+    step = ThermalStep.of(start, h)
+    warnings: list[str] = []
+    if log.temperatures is not None and np.all(np.isfinite(log.temperatures)):
+        method = "temperatures"
+        fit: FanGainFit | FanPoseFit = fit_fan_gain(log.temperatures, P, V, step, prior,
+                                                    fit_exponent=fit_m, level=level)
+        fitted = replace(prior, max_gain=fit.max_gain, exponent=fit.exponent)
+        T0 = fit.initial_temperature_C
+        measured = log.temperatures
+        pred_start = simulate_thermal(step, prior, P, V, log.temperatures[0]).T
+        pred_fit = simulate_thermal(step, fitted, P, V, T0).T
+    else:
+        from tcawrist.model import WristModel
+
+        method = "pose"
+        tv = static_top_view(WristModel(start) if model is None else model)
+        fit = fit_fan_gain_pose(log.top_view, P, V, step, prior, tv, fit_exponent=fit_m,
+                                level=level)
+        fitted = replace(prior, max_gain=fit.max_gain, exponent=fit.exponent)
+        amb = step.ambient
+        T_start = simulate_thermal(step, prior, P, V, [amb] * 3).T
+        T_fit = simulate_thermal(step, fitted, P, V, [amb] * 3).T
+        measured = log.top_view
+        pred_start = np.array([tv(x)[0] for x in T_start])
+        pred_fit = (np.array([tv(amb + fit.heat_scale * (x - amb))[0] for x in T_fit])
+                    + fit.offset_rad)
+        if abs(fit.heat_scale - 1.0) > 0.1:
+            warnings.append(f"the pose needed a heat-force scale of {fit.heat_scale:.3f}: "
+                            f"the still-air identification of '{start.name}' is "
+                            f"{100 * abs(fit.heat_scale - 1):.0f} % off; identify c first "
+                            f"from a log without fan steps")
+    lo, hi = fit.max_gain_interval
+    if fit.max_gain > 0 and (hi - lo) / 2 > 0.1 * fit.max_gain:
+        half = 100 * (hi - lo) / 2 / fit.max_gain
+        warnings.append(f"fan_gain is poorly determined (+- {half:.0f} % at {100 * level:g} "
+                        f"%): record longer fan steps or steps at full duty")
+    params = start.replace(fan={"max_gain": float(fit.max_gain),
+                                "exponent": float(fit.exponent)})
+
+    def rms(a: np.ndarray) -> float:
+        return float(np.sqrt(np.mean((a - measured) ** 2)))
+
+    return FanIdentification(method, names, fit, params, t.copy(), measured, pred_start,
+                             pred_fit, rms(pred_start), rms(pred_fit), tuple(warnings))

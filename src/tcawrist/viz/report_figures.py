@@ -14,7 +14,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["fig_validation", "fig_series", "fig_reach", "fig_top", "fig_bars"]
+__all__ = ["fig_validation", "fig_series", "fig_reach", "fig_top", "fig_bars",
+           "fig_fan_fit", "fig_fan_bandwidth"]
 
 
 def _figure(size: tuple[float, float]) -> Any:
@@ -193,5 +194,64 @@ def fig_bars(groups: Sequence[tuple[str, Sequence[tuple[str, Mapping[str, float]
         ax.set_title(label, fontsize=10)
         ax.grid(alpha=0.3, axis="y")
         ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
+def fig_fan_fit(t: Any, measured: Any, start: Any, fitted: Any, labels: Sequence[str],
+                unit: str, duties: Any, path: Path, title: str) -> None:
+    """A fan fit: each fitted signal measured, predicted by the start and by the fitted fan,
+    one panel per signal, and the fan duties below.
+
+    ``measured``, ``start``, ``fitted``: (n, m) in ``unit`` (one column per label);
+    ``duties``: (n, n_fans) in [0, 1].
+    """
+    measured, start, fitted = (np.asarray(a, float) for a in (measured, start, fitted))
+    m = measured.shape[1]
+    fig = _figure((11, 2.2 * (m + 1)))
+    axes = fig.subplots(m + 1, 1, sharex=True, squeeze=False)[:, 0]
+    t = np.asarray(t, float)
+    for j in range(m):
+        ax = axes[j]
+        ax.plot(t, measured[:, j], "k", lw=0.8, label="measured")
+        ax.plot(t, start[:, j], "b:", lw=1, label="start")
+        ax.plot(t, fitted[:, j], "r--", lw=1, label="fitted")
+        ax.set_ylabel(f"{labels[j]} ({unit})")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper right")
+    d = np.asarray(duties, float)
+    for j in range(d.shape[1]):
+        axes[-1].step(t, d[:, j], where="post", label=f"fan {j + 1}")
+    axes[-1].set_ylabel("fan duty")
+    axes[-1].set_xlabel("t (s)")
+    axes[-1].grid(alpha=0.3)
+    axes[-1].legend(fontsize=7, loc="upper right")
+    fig.suptitle(title)
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.96))
+    fig.savefig(path, dpi=100)
+
+
+def fig_fan_bandwidth(rows: Sequence[tuple[str, float, float]], bounds: Mapping[str, float],
+                      path: Path, title: str) -> None:
+    """Closed-loop bandwidths beside the physical limits (Hz): one bar pair per controller
+    (passive, fans), the limits as horizontal lines.
+
+    ``rows``: ``[(controller label, passive Hz, with fans Hz), ...]``; ``bounds``:
+    ``{label: Hz}`` of the limits drawn as lines.
+    """
+    fig = _figure((7, 4.5))
+    ax = fig.subplots()
+    x = np.arange(len(rows))
+    ax.bar(x - 0.2, [r[1] for r in rows], 0.4, color="tab:blue", label="passive cooling")
+    ax.bar(x + 0.2, [r[2] for r in rows], 0.4, color="tab:orange", label="with fans")
+    styles = ("k--", "r--", "g:", "m-.")
+    for k, (label, hz) in enumerate(bounds.items()):
+        ax.axhline(hz, color=styles[k % len(styles)][0], ls=styles[k % len(styles)][1:],
+                   lw=1, label=f"{label}: {hz:.3f} Hz")
+    ax.set_xticks(x, [r[0] for r in rows])
+    ax.set_ylabel("bandwidth (Hz)")
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize=8)
+    ax.set_title(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
