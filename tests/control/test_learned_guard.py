@@ -122,3 +122,43 @@ def test_a_remembered_estimate_cools_with_the_guards_own_model(tmp_path):
     assert memory.recall(guard).tolist() == own.tolist()
     assert own[0] == pytest.approx(guard.base_thermal.cool(np.array([120.0] * 3), 10.0)[0])
     assert own[0] > guard.thermal.cool(np.array([120.0] * 3), 10.0)[0] + 5.0
+
+
+def test_a_failing_controller_leaves_the_guard_on_its_own_model():
+    """A controller that relaxed the guard and then raises: from that period on the guard
+    is back on its own model (the bound came with the call that failed)."""
+    from tcawrist.control.base import StepRecord
+    from tcawrist.control.references import Circle
+    from tcawrist.model import WristModel
+    from tcawrist.sim import SimulatedPlant
+
+    class Flaky:
+        dt = 0.1
+
+        def __init__(self):
+            self.calls = 0
+
+        def reset(self):
+            self.calls = 0
+
+        def guard_time_scale(self):
+            return 0.5
+
+        def __call__(self, t, measurement, reference):
+            self.calls += 1
+            if self.calls > 5:
+                raise RuntimeError("solver lost")
+            return StepRecord(u=np.full(3, 1.0))
+
+    seen = []
+
+    class Watch(ThermalGuard):
+        def filter(self, u):
+            seen.append(self.active_conductance_scale)
+            return super().filter(u)
+
+    guard = Watch(CAL, 0.1, 0.0, 0.7, 0.7)
+    plant = SimulatedPlant(WristModel(CAL), method="rk4")
+    run_closed_loop(Flaky(), plant, Circle(), 1.0, guard=guard)
+    assert seen[:5] == [pytest.approx(1.4)] * 5
+    assert seen[5:] == [pytest.approx(0.7)] * (len(seen) - 5)
