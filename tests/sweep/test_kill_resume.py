@@ -66,10 +66,33 @@ def _kill_when(proc: subprocess.Popen, parts: Path, n_parts: int, timeout: float
         os.killpg(proc.pid, signal.SIGKILL)  # the orphaned pool workers of that session
 
 
+ARM_SPEC = """
+[study]
+name = "killme-arm"
+seed = 9
+samples = {samples}
+[arm]
+modules = 1
+trajectory = "circle"
+trajectory_options = {{ radius_mm = 5, period_s = 20 }}
+lead_in_s = 1
+[grid]
+controller = ["pid-paper", "pid-tuned"]
+[random.extra_payload_kg]
+dist = "uniform"
+low = 0.0
+high = 0.01
+[errors.k]
+dist = "uniform"
+low = -0.2
+high = 0.2
+"""
+
+
 def _kill_and_resume(tmp_path: Path, extra: list[str], runner: object,
-                     resolve: object, samples: int) -> None:
+                     resolve: object, samples: int, text: str = SPEC) -> None:
     spec = tmp_path / "kill.toml"
-    spec.write_text(SPEC.format(samples=samples))
+    spec.write_text(text.format(samples=samples))
     out = tmp_path / "res.parquet"
     parts = tmp_path / "res.parquet.parts"
     args = [spec.name, "--out", out.name, "--jobs", "2", *extra]
@@ -119,3 +142,11 @@ def test_kill_9_then_resume_closed_loop(tmp_path: Path) -> None:
     # 160 short closed loops (12 s of plant time, ~0.04 s each on 2 workers: ~3 s): the kill
     # at the first flush (~1 s) comes mid-study even on a fast machine
     _kill_and_resume(tmp_path, [], run_scenario, None, samples=40)
+
+
+@pytest.mark.slow
+def test_kill_9_then_resume_an_arm_study(tmp_path: Path) -> None:
+    from tcawrist.sweep.cases import run_scenario
+
+    # 80 one-module arm runs (21 s of plant time, ~0.1 s each on 2 workers: ~4 s)
+    _kill_and_resume(tmp_path, [], run_scenario, None, samples=40, text=ARM_SPEC)

@@ -1,5 +1,8 @@
 """`tcawrist sweep`: robustness studies from a TOML spec; `tcawrist sweep report`.
 
+A spec with a ``[base]`` table is a study of the wrist, one with an ``[arm]`` table a study
+of the multi-segment arm (docs/sweep.md); both run, resume and report alike.
+
 ``tcawrist sweep SPEC.toml --out RESULTS.parquet`` is short for ``tcawrist sweep run ...``.
 The same command resumes an interrupted study. Heavy imports live inside the commands so
 that ``tcawrist --help`` stays instant.
@@ -9,7 +12,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
+import sys
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -31,8 +36,9 @@ class _RunByDefault(TyperGroup):
 
 sweep_app = typer.Typer(
     cls=_RunByDefault, no_args_is_help=True,
-    help="Robustness studies: many closed-loop runs from one TOML spec (docs/sweep.md). "
-         "'tcawrist sweep SPEC.toml --out R.parquet' runs or resumes a study.")
+    help="Robustness studies: many closed-loop runs of the wrist ([base]) or the arm ([arm]) "
+         "from one TOML spec (docs/sweep.md). 'tcawrist sweep SPEC.toml --out R.parquet' "
+         "runs or resumes a study.")
 
 
 def _fail(msg: str, code: int = 2) -> None:
@@ -42,6 +48,17 @@ def _fail(msg: str, code: int = 2) -> None:
 
 def _sigterm(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
+
+
+def _one_blas_thread() -> None:
+    """Run here as the workers do, with one BLAS/OpenMP thread (set before numpy is first
+    imported; a no-op afterwards): ``--case`` then gives the workers' row to the last bit
+    (the arm NMPC's products round differently on several threads), and the driver does not
+    compete with its workers for the cores."""
+    if "numpy" not in sys.modules:
+        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+                    "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS"):
+            os.environ.setdefault(var, "1")
 
 
 @sweep_app.command("run")
@@ -72,6 +89,7 @@ def run(
         "run nothing.")] = False,
 ) -> None:
     """Run a study (or resume it): one row per case in RESULTS.parquet."""
+    _one_blas_thread()
     from tcawrist.sweep.cases import expand
     from tcawrist.sweep.spec import SpecError, load_spec
 
@@ -184,7 +202,7 @@ def report(
     ] = None,
     metric: Annotated[str | None, typer.Option(
         "--metric", help="Key metric for the worst cases and the trend plot (default "
-        "topview_rmse_deg).")] = None,
+        "topview_rmse_deg; tip_rmse_mm for an arm study).")] = None,
     param: Annotated[list[str], typer.Option(
         "--param", help="Swept input to plot the metric against; repeat for several "
         "(default: all swept numeric inputs).")] = [],  # noqa: B006

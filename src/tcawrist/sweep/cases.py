@@ -10,7 +10,8 @@ A case has three faces:
 * ``id``: the first 16 hex digits of the SHA-256 of the canonical JSON of the payload, so
   that two specs reaching the same scenario share the id, and resuming finds it.
 
-:func:`resolve` is the only place that builds a scenario from inputs.
+:func:`resolve` is the only place that builds a scenario from inputs (:func:`resolve_arm`
+an arm scenario, :class:`~tcawrist.experiments.arm.ArmScenario`, for an arm study).
 
 Random inputs are reproducible from ``study.seed``: each random column has its own
 :class:`numpy.random.Generator` seeded by ``SeedSequence([seed, hash(column)])``, so the
@@ -38,7 +39,8 @@ import numpy as np
 from tcawrist.sweep.spec import ERROR_ALIASES, SpecError, SweepSpec, load_params
 
 __all__ = ["Case", "Study", "canonical", "digest", "case_inputs", "expand", "resolve",
-           "perturbed_params", "column_rng", "run_scenario", "inputs_table", "ID_LENGTH"]
+           "resolve_arm", "perturbed_params", "perturbed_arms", "column_rng", "run_scenario",
+           "inputs_table", "ID_LENGTH"]
 
 #: Hex digits of a case id (64 bits: a collision among a million cases has odds 3e-8).
 ID_LENGTH = 16
@@ -46,6 +48,10 @@ ID_LENGTH = 16
 _SCALARS = ("model", "plant", "twin", "controller", "trajectory", "load_kg", "tcas_per_side",
             "ambient_C", "wind_factor", "imu_noise_deg", "lead_in_s", "cycles", "duration_s",
             "seed", "dt_s", "method", "start", "guard_model_error")
+#: The same for an arm study (the first five before the trajectory options, as above).
+_ARM_SCALARS = ("model", "plant", "twin", "controller", "trajectory", "modules", "payload_kg",
+                "extra_payload_kg", "ambient_C", "imu_noise_deg", "guard_model_error",
+                "lead_in_s", "cycles", "seed", "dt_s")
 
 
 @dataclass(frozen=True)
@@ -150,9 +156,15 @@ def digest(obj: Any) -> str:
 
 # ----------------------------------------------------------------------- random draws
 def column_rng(seed: int, column: str) -> np.random.Generator:
-    """The generator of one random column: ``SeedSequence([seed, hash(column)])``."""
-    key = int.from_bytes(hashlib.sha256(column.encode()).digest()[:8], "little")
-    return np.random.default_rng(np.random.SeedSequence([seed, key]))
+    """The generator of one random column: ``SeedSequence([seed, hash(column)])``.
+
+    ``hash`` is the first 8 bytes of the column name's SHA-256, little-endian; the one
+    implementation is :func:`tcawrist.experiments.arm.sweep_rng` (the arm report draws its
+    perturbed arms with it, so that an arm sweep can run the same plants).
+    """
+    from tcawrist.experiments.arm import sweep_rng
+
+    return sweep_rng(seed, column)
 
 
 def _draws(spec: SweepSpec) -> dict[str, np.ndarray]:
@@ -165,14 +177,12 @@ def _draws(spec: SweepSpec) -> dict[str, np.ndarray]:
         if e.dist is None:
             continue
         col = f"rel.{e.name}"
-        x = e.dist.sample(column_rng(spec.seed, col), (n, 3) if e.per_tca else (n,))
+        x = e.dist.sample(column_rng(spec.seed, col), (n, *e.shape))
         if e.dist.kind == "lognormal":
             x = x - 1.0  # the distribution is that of the factor 1 + e
-        if e.per_tca:
-            for i, c in enumerate(e.columns):
-                out[c] = x[:, i]
-        else:
-            out[col] = x
+        flat = x.reshape(n, -1)  # module-major, as e.columns
+        for i, c in enumerate(e.columns):
+            out[c] = flat[:, i]
     return out
 
 
@@ -189,25 +199,26 @@ def case_inputs(spec: SweepSpec) -> list[dict[str, Any]]:
         dims.append(((col,), [(v,) for v in values]))
     for e in spec.errors:
         if e.values is not None:
-            vals = [tuple(v) if e.per_tca else (v,) for v in e.values]
+            vals = [tuple(v) if e.shape else (v,) for v in e.values]
             dims.append((e.columns, vals))
     draws = _draws(spec)
     opt_cols = [f"opt.{k}" for k, _ in spec.options] + [
         c for c, _ in spec.grid if c.startswith("opt.") and c[4:] not in dict(spec.options)]
     err_cols = [c for e in spec.errors for c in e.columns]
+    scalars = _ARM_SCALARS if spec.is_arm else _SCALARS
     out = []
     for j in range(spec.samples):
         for combo in itertools.product(*(vals for _, vals in dims)):
             row: dict[str, Any] = {"sample": j}
-            row.update({k: base[k] for k in _SCALARS})
+            row.update({k: base[k] for k in scalars})
             row.update({f"opt.{k}": v for k, v in spec.options})
             for (cols, _), values in zip(dims, combo, strict=True):
                 row.update(dict(zip(cols, values, strict=True)))
             for col, x in draws.items():
                 row[col] = float(x[j])
-            ordered = {k: row[k] for k in ("sample", *_SCALARS[:5])}
+            ordered = {k: row[k] for k in ("sample", *scalars[:5])}
             ordered.update({c: row[c] for c in opt_cols})
-            ordered.update({k: row[k] for k in _SCALARS[5:]})
+            ordered.update({k: row[k] for k in scalars[5:]})
             ordered.update({c: row[c] for c in err_cols})
             out.append(ordered)
     return out
@@ -221,7 +232,8 @@ def expand(spec: SweepSpec, resolve_fn: Callable[..., Any] | None = None) -> Stu
     spec
         A validated spec.
     resolve_fn
-        ``resolve_fn(inputs, root) -> payload``; default :func:`resolve` (the scenario).
+        ``resolve_fn(inputs, root) -> payload``; default :func:`resolve` (the scenario), or
+        :func:`resolve_arm` for an arm study.
         Tests and benchmarks pass their own to exercise the engine without the simulator.
 
     Returns
@@ -235,6 +247,8 @@ def expand(spec: SweepSpec, resolve_fn: Callable[..., Any] | None = None) -> Stu
         A case cannot be resolved (e.g. a draw gives a parameter out of its range).
     """
     fn = resolve if resolve_fn is None else resolve_fn
+    if resolve_fn is None and spec.is_arm:
+        fn = functools.partial(resolve_arm, cache={})  # arm files read once per expansion
     cases: list[Case] = []
     seen: set[str] = set()
     dropped = 0
@@ -369,8 +383,126 @@ def resolve(inputs: Mapping[str, Any], root: Path | None = None) -> Any:
                     guard_model_error=float(inputs.get("guard_model_error", 0.0)))
 
 
+# ----------------------------------------------------------------------- arm studies
+def _arm_sets(model: str | None, modules: int | None, plant: str | None, root: Path,
+              cache: dict[Any, Any] | None) -> tuple[Any, Any]:
+    from tcawrist.sweep.spec import load_arm_set
+
+    key = (model, modules, plant, str(root))
+    if cache is not None and key in cache:
+        return cache[key]
+    m = load_arm_set(model, modules, root)
+    out = (m, m if plant is None else load_arm_set(plant, None, root))
+    if cache is not None:
+        cache[key] = out
+    return out
+
+
+def _with_ambient(arm: Any, ambient_C: float) -> Any:  # noqa: N803
+    import dataclasses
+
+    return arm.with_modules([dataclasses.replace(m, wrist=m.wrist.replace(
+        environment={"ambient_C": ambient_C})) for m in arm.modules])
+
+
+def _is_set(v: Any) -> bool:
+    return v is not None and not (isinstance(v, float) and math.isnan(v))
+
+
+def perturbed_arms(inputs: Mapping[str, Any], root: Path | None = None,
+                   cache: dict[Any, Any] | None = None) -> tuple[Any, Any]:
+    """The controller's arm and the plant's arm of an arm case.
+
+    The model is the arm (with the case's tip payload and ambient); the plant is its arm
+    twin (when ``twin``; :func:`tcawrist.experiments.arm.arm_twin`) with every relative
+    error applied by :func:`tcawrist.experiments.arm.scale_modules`: a per-module error
+    ``rel.<p>.m<i>`` multiplies module ``i``'s ``section.field`` by ``1 + e``; per TCA
+    (``rel.<p>.m<i>.<j>``) the three factors of the matching ``twin`` scale; an error
+    without a module (``rel.<p>``, ``rel.<p>.<j>``) every module alike. Then the plant gets
+    ``extra_payload_kg`` more at the tip. ``cache`` (a dict) keeps the arms read from
+    their files for the next call (:func:`expand` passes one per expansion).
+
+    Raises
+    ------
+    tcawrist.params.ParameterError
+        A perturbed value is out of its range.
+    """
+    from tcawrist.experiments.arm import arm_twin, scale_modules
+
+    root = Path.cwd() if root is None else root
+    mod = inputs.get("modules")
+    model, plant = _arm_sets(inputs.get("model"), None if mod is None else int(mod),
+                             inputs.get("plant"), root, cache)
+    pay = inputs.get("payload_kg")
+    if _is_set(pay):
+        model, plant = model.with_payload(float(pay)), plant.with_payload(float(pay))
+    amb = inputs.get("ambient_C")
+    if _is_set(amb):
+        model, plant = _with_ambient(model, float(amb)), _with_ambient(plant, float(amb))
+    if inputs.get("twin", True):
+        plant = arm_twin(plant)
+    n = plant.n_modules
+    factors: list[dict[str, Any]] = [{} for _ in range(n)]
+    per_tca: dict[tuple[int | None, str], list[float]] = {}
+    for col, e in inputs.items():
+        if not col.startswith("rel."):
+            continue
+        parts = col[4:].split(".")  # <name>[.m<i>][.<j>]; a name may hold a dot
+        tca = module = None
+        if parts[-1] in ("1", "2", "3"):
+            head = parts[:-1][:-1] if _module_part(parts[:-1]) else parts[:-1]
+            if _error_target(".".join(head))[2] is not None:
+                tca = int(parts.pop()) - 1
+        if _module_part(parts):
+            module = int(parts.pop()[1:]) - 1
+        name = ".".join(parts)
+        section, fname, scale = _error_target(name)
+        targets = range(n) if module is None else [module]
+        if tca is not None:
+            per_tca.setdefault((module, str(scale)), [0.0, 0.0, 0.0])[tca] = float(e)
+            continue
+        for i in targets:
+            factors[i][f"{section}.{fname}"] = 1.0 + float(e)
+    for (module, scale), errs in per_tca.items():
+        for i in range(n) if module is None else [module]:
+            factors[i][f"twin.{scale}"] = tuple(1.0 + x for x in errs)
+    plant = scale_modules(plant, factors)
+    extra = inputs.get("extra_payload_kg")
+    if _is_set(extra) and float(extra) > 0:
+        plant = plant.with_payload(plant.payload_kg + float(extra))
+    return model, plant
+
+
+def _module_part(parts: list[str]) -> bool:
+    """Whether the last of a column's parts is a module, ``m<i>``."""
+    return len(parts) > 1 and parts[-1][:1] == "m" and parts[-1][1:].isdigit()
+
+
+def resolve_arm(inputs: Mapping[str, Any], root: Path | None = None,
+                cache: dict[Any, Any] | None = None) -> Any:
+    """The :class:`~tcawrist.experiments.arm.ArmScenario` of one arm case's inputs.
+
+    This is the only function that builds an arm scenario from sweep inputs (``cache``:
+    see :func:`perturbed_arms`).
+    """
+    from tcawrist.experiments.arm import ArmController, ArmScenario
+    from tcawrist.sim.sensors import ImuModel
+
+    model, plant = perturbed_arms(inputs, root, cache)
+    options = tuple(sorted((k[4:], float(v)) for k, v in inputs.items()
+                           if k.startswith("opt.")))
+    return ArmScenario(model=model, plant=plant,
+                       controller=ArmController.parse(str(inputs["controller"])),
+                       trajectory=str(inputs["trajectory"]), trajectory_options=options,
+                       lead_in_s=float(inputs["lead_in_s"]), cycles=float(inputs["cycles"]),
+                       imu=ImuModel(noise_deg=float(inputs["imu_noise_deg"])),
+                       seed=int(inputs["seed"]), dt_s=float(inputs["dt_s"]),
+                       guard_model_error=float(inputs.get("guard_model_error", 0.0)))
+
+
 def run_scenario(scenario: Any) -> dict[str, Any]:
-    """The default runner: run one scenario, return its metrics row."""
+    """The default runner: run one scenario (a wrist's or an arm's), return its metrics
+    row."""
     return dict(scenario.run().row())
 
 

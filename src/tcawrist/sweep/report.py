@@ -31,8 +31,9 @@ from tcawrist.sweep.store import read_results, results_metadata
 
 __all__ = ["ReportError", "ResultsView", "make_report", "summary_rows", "KEY_METRICS"]
 
-#: Preferred key metrics, in order (the first present is used by default).
-KEY_METRICS = ("topview_rmse_deg", "theta_rmse_deg", "topview_me_deg")
+#: Preferred key metrics, in order (the first present is used by default; an arm study's
+#: rows have the tip's error in mm instead of the wrist's angles).
+KEY_METRICS = ("topview_rmse_deg", "theta_rmse_deg", "topview_me_deg", "tip_rmse_mm")
 _ENGINE = {"case_id", "error", "sample"}
 
 
@@ -208,7 +209,8 @@ def make_report(results: str | Path, out: str | Path, metric: str | None = None,
     out
         Output folder (created).
     metric
-        Key metric for worst cases and trends (default: first of :data:`KEY_METRICS`).
+        Key metric for worst cases and trends (default: first of :data:`KEY_METRICS`:
+        ``topview_rmse_deg`` for a wrist study, ``tip_rmse_mm`` for an arm study).
     params
         Swept inputs to plot the key metric against (default: every numeric swept one).
     worst

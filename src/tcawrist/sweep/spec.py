@@ -3,10 +3,14 @@
 A spec has up to five tables (see docs/sweep.md for the full reference)::
 
     [study]                 # name, seed of the random draws, number of samples
-    [base]                  # the scenario every case starts from
+    [base]                  # the scenario every case starts from (a wrist study)
     [grid]                  # lists of values: their Cartesian product
     [random.<input>]        # distributions of scenario inputs (payload, ambient, airflow, IMU)
     [errors.<parameter>]    # relative errors on plant parameters, common or per TCA
+
+An **arm study** has an ``[arm]`` table instead of ``[base]``: the arm's scenario
+(:class:`~tcawrist.experiments.arm.ArmScenario`: arm file or module count, controller, tip
+trajectory, payloads, ...); its errors are per module by default (``rel.k.m1``, ...).
 
 :func:`parse_spec` / :func:`load_spec` check everything before anything runs: an unknown
 key, a wrong type, a bad distribution bound or an unreadable parameter set raise
@@ -35,6 +39,9 @@ __all__ = [
     "TRAJECTORIES",
     "ERROR_ALIASES",
     "SCENARIO_DEFAULTS",
+    "ARM_DEFAULTS",
+    "ARM_CONTROLLERS",
+    "load_arm_set",
 ]
 
 
@@ -81,6 +88,28 @@ SCENARIO_DEFAULTS: dict[str, Any] = {
 }
 
 
+#: Inputs of an arm study's ``[arm]`` table with their defaults (``None``: from the arm).
+ARM_DEFAULTS: dict[str, Any] = {
+    "model": None,            # arm preset or file; default arm3, or the arm of `modules`
+    "modules": None,          # module count; default: the model's
+    "plant": None,            # default: the model's arm
+    "twin": True,             # the plant gets the arm twin's effects (experiments.arm.arm_twin)
+    "controller": "nmpc",
+    "trajectory": "square",
+    "payload_kg": None,       # tip payload of model and plant; default: the arm file's
+    "extra_payload_kg": 0.0,  # tip payload on the plant only (the controller is not told)
+    "ambient_C": None,        # default: the arm's own ambient
+    "imu_noise_deg": 0.0,
+    "guard_model_error": 0.0,
+    "lead_in_s": 20.0,
+    "cycles": 1.0,
+    "seed": 0,
+    "dt_s": 0.1,
+}
+#: Controllers of an arm study (``ArmController``; ``pid`` is ``pid-paper``).
+ARM_CONTROLLERS: tuple[str, ...] = ("pid-paper", "pid-tuned", "nmpc", "nmpc-open-loop", "pid")
+
+
 # ----------------------------------------------------------------------- value checks
 def _finite(v: float) -> str | None:
     return None if math.isfinite(v) else "must be finite"
@@ -107,6 +136,14 @@ def _count(v: int) -> str | None:
 
 def _ambient(v: float) -> str | None:
     return None if -50.0 <= v <= 80.0 else "must be in [-50, 80] °C"
+
+
+def _arm_payload(v: float) -> str | None:
+    return None if 0.0 <= v <= 0.5 else "must be in [0, 0.5] kg"
+
+
+def _modules(v: int) -> str | None:
+    return None if 1 <= v <= 12 else "must be an integer in [1, 12]"
 
 
 @dataclass(frozen=True)
@@ -138,6 +175,23 @@ _FIELDS: dict[str, _Field] = {
     "seed": _Field("int", _lo(0.0, False)),
     "dt_s": _Field("float", _lo(0.0, True)),
     "guard_model_error": _Field("float", _model_error),
+}
+_ARM_FIELDS: dict[str, _Field] = {
+    "model": _Field("str"),
+    "modules": _Field("int", _modules),
+    "plant": _Field("str"),
+    "twin": _Field("bool"),
+    "controller": _Field("str"),
+    "trajectory": _Field("str"),
+    "payload_kg": _Field("float", _arm_payload, 0.0, False, 0.5, True),
+    "extra_payload_kg": _Field("float", _arm_payload, 0.0, False, 0.5, True),
+    "ambient_C": _FIELDS["ambient_C"],
+    "imu_noise_deg": _FIELDS["imu_noise_deg"],
+    "guard_model_error": _FIELDS["guard_model_error"],
+    "lead_in_s": _FIELDS["lead_in_s"],
+    "cycles": _FIELDS["cycles"],
+    "seed": _FIELDS["seed"],
+    "dt_s": _FIELDS["dt_s"],
 }
 _NORMAL_SIGMAS = 4.0  # a normal draw must stay in its domain out to this many std
 
@@ -195,9 +249,13 @@ class ErrorSpec:
         One independent error per TCA, multiplied into ``twin.<scale>``; else one common
         error on ``section.field``.
     values
-        Grid values of ``e`` (floats, or 3-tuples when ``per_tca``), or None.
+        Grid values of ``e``, each flattened to :attr:`columns` (a tuple of floats), or
+        None.
     dist
         Distribution of ``e`` (lognormal: of the factor ``1 + e``), or None.
+    modules
+        Arm studies: one error (or three, per TCA) for each of this many modules; 0: one
+        for the wrist, or for every module of an arm alike.
     """
 
     name: str
@@ -206,6 +264,7 @@ class ErrorSpec:
     per_tca: bool
     values: tuple[Any, ...] | None = None
     dist: Distribution | None = None
+    modules: int = 0
 
     @property
     def scale_field(self) -> str | None:
@@ -213,10 +272,21 @@ class ErrorSpec:
         return _PER_TCA_SCALE.get((self.section, self.field)) if self.per_tca else None
 
     @property
+    def shape(self) -> tuple[int, ...]:
+        """Shape of one draw: ``(modules,)`` for an arm's per-module error, then ``(3,)``
+        per TCA."""
+        return ((self.modules,) if self.modules else ()) + ((3,) if self.per_tca else ())
+
+    @property
     def columns(self) -> tuple[str, ...]:
-        """Row columns holding the drawn error(s)."""
-        base = f"rel.{self.name}"
-        return (f"{base}.1", f"{base}.2", f"{base}.3") if self.per_tca else (base,)
+        """Row columns holding the drawn error(s), module-major: ``rel.k``, ``rel.k.1``
+        (TCA 1), ``rel.k.m2`` (module 2), ``rel.k.m2.1``."""
+        base = [f"rel.{self.name}"]
+        if self.modules:
+            base = [f"{base[0]}.m{i}" for i in range(1, self.modules + 1)]
+        if self.per_tca:
+            return tuple(f"{b}.{j}" for b in base for j in (1, 2, 3))
+        return tuple(base)
 
 
 @dataclass(frozen=True)
@@ -246,6 +316,11 @@ class SweepSpec:
         Folder that relative parameter-file paths are read from (the spec's folder).
     path
         The spec file, if read from one.
+    system
+        ``"wrist"`` (a ``[base]`` study) or ``"arm"`` (an ``[arm]`` study).
+    n_modules
+        Arm studies: the module count of every arm (0 when a grid varies it); 1 for the
+        wrist.
     """
 
     name: str
@@ -259,6 +334,13 @@ class SweepSpec:
     errors: tuple[ErrorSpec, ...]
     root: Path = field(default_factory=Path.cwd)
     path: Path | None = None
+    system: str = "wrist"
+    n_modules: int = 1
+
+    @property
+    def is_arm(self) -> bool:
+        """An arm study (an ``[arm]`` table)."""
+        return self.system == "arm"
 
     @property
     def base_inputs(self) -> dict[str, Any]:
@@ -316,16 +398,24 @@ def _number(value: Any, path: str) -> float:
     return float(value)
 
 
-def _value(key: str, value: Any, path: str, controllers: tuple[str, ...]) -> Any:
-    """Check one scenario input against its field description."""
-    f = _FIELDS[key]
+def _arm_trajectories() -> tuple[str, ...]:
+    from tcawrist.control.arm_references import ARM_TRAJECTORIES
+
+    return tuple(ARM_TRAJECTORIES)
+
+
+def _value(key: str, value: Any, path: str, controllers: tuple[str, ...],
+           arm: bool = False) -> Any:
+    """Check one scenario input against its field description (``arm``: an arm study's)."""
+    f = (_ARM_FIELDS if arm else _FIELDS)[key]
     if f.kind == "str":
         if not isinstance(value, str) or not value:
             raise _err(path, f"expected a non-empty string, got {value!r}")
         if key == "controller":
-            return _controller(value, path, controllers)
-        choices = {"trajectory": TRAJECTORIES, "method": ("rk4", "adaptive"),
-                   "start": ("settled", "straight")}.get(key)
+            return _arm_controller(value, path) if arm else _controller(value, path,
+                                                                         controllers)
+        choices = {"trajectory": _arm_trajectories() if arm else TRAJECTORIES,
+                   "method": ("rk4", "adaptive"), "start": ("settled", "straight")}.get(key)
         if choices and value not in choices:
             raise _err(path, f"unknown {key} {value!r} (known: {', '.join(choices)})")
         return value
@@ -431,6 +521,17 @@ def _controller(value: str, path: str, controllers: tuple[str, ...]) -> str:
     return str(ControllerKind.parse(value).value)
 
 
+def _arm_controller(value: str, path: str) -> str:
+    """The canonical arm controller name (``pid`` becomes ``pid-paper``)."""
+    from tcawrist.experiments.arm import ArmController
+
+    try:
+        return str(ArmController.parse(value).value)
+    except ValueError:
+        raise _err(path, f"unknown arm controller {value!r} (known: "
+                         f"{', '.join(ARM_CONTROLLERS)})") from None
+
+
 def _param_targets() -> dict[str, tuple[str, str]]:
     """``section.field`` -> (section, field) for every float plant parameter."""
     import dataclasses
@@ -445,7 +546,29 @@ def _param_targets() -> dict[str, tuple[str, str]]:
     return out
 
 
-def _error_spec(name: str, table: Any, path: str) -> ErrorSpec:
+def _shaped(v: Any, shape: tuple[int, ...], axes: tuple[str, ...], path: str
+            ) -> tuple[float, ...]:
+    """A nested list of relative errors of ``shape`` (one per ``axes[i]``: ``module``,
+    ``TCA``), flattened; each error > -1."""
+    if not shape:
+        e = _number(v, path)
+        if e <= -1:
+            raise _err(path, f"a relative error must be > -1 (factor 1 + e > 0), got {v!r}")
+        return (e,)
+    if not isinstance(v, list) or len(v) != shape[0]:
+        inner = f" of {shape[1]} (per {axes[1]})" if len(shape) > 1 else ""
+        what = (f"{shape[0]} lists{inner}, one per {axes[0]}" if inner else
+                f"{shape[0]} relative errors (one per {axes[0]})")
+        raise _err(path, f"expected {what}, got {v!r}")
+    out: list[float] = []
+    for x in v:
+        out.extend(_shaped(x, shape[1:], axes[1:], path))
+    return tuple(out)
+
+
+def _error_spec(name: str, table: Any, path: str, arm_modules: int | None = None) -> ErrorSpec:
+    """One ``[errors.<name>]`` table; ``arm_modules``: an arm study's module count (0 when
+    it varies), None for a wrist study."""
     table = _table(table, path)
     targets = _param_targets()
     if name in ERROR_ALIASES:
@@ -465,33 +588,38 @@ def _error_spec(name: str, table: Any, path: str) -> ErrorSpec:
         scaled = [a for a, (_, _, s) in ERROR_ALIASES.items() if s]
         raise _err(f"{path}.per_tca", f"{section}.{fname} has no per-TCA scale (per TCA: "
                                        f"{', '.join(scaled)})")
+    flags: tuple[str, ...] = ("per_tca",)
+    modules = 0
+    if arm_modules is not None:
+        flags = ("per_tca", "per_module")
+        per_module = table.get("per_module", True)
+        if not isinstance(per_module, bool):
+            raise _err(f"{path}.per_module", f"expected true or false, got {per_module!r}")
+        if per_module and arm_modules == 0:
+            raise _err(f"{path}.per_module", "the arms of this study have different module "
+                                             "counts: per-module errors need one count (set "
+                                             "per_module = false, or run one study per count)")
+        modules = arm_modules if per_module else 0
+    elif "per_module" in table:
+        raise _err(f"{path}.per_module", "only in an arm study (an [arm] table)")
     if "values" in table:
-        _unknown(table, ("values", "per_tca"), path)
+        _unknown(table, ("values", *flags), path)
         raw = _list(table["values"], f"{path}.values")
+        shape = ErrorSpec(name, section, fname, per_tca, modules=modules).shape
+        axes = (("module",) if modules else ()) + (("TCA",) if per_tca else ())
         values: list[Any] = []
         for i, v in enumerate(raw):
-            vp = f"{path}.values[{i}]"
-            if per_tca:
-                if not isinstance(v, list) or len(v) != 3:
-                    raise _err(vp, f"expected 3 relative errors (one per TCA), got {v!r}")
-                vec = tuple(_number(x, vp) for x in v)
-                if min(vec) <= -1:
-                    raise _err(vp, f"a relative error must be > -1 (factor 1 + e > 0), got {v!r}")
-                values.append(vec)
-            else:
-                e = _number(v, vp)
-                if e <= -1:
-                    raise _err(vp, f"a relative error must be > -1 (factor 1 + e > 0), got {v!r}")
-                values.append(e)
+            flat = _shaped(v, shape, axes, f"{path}.values[{i}]")
+            values.append(flat if shape else flat[0])
         _no_duplicates(values, f"{path}.values")
-        return ErrorSpec(name, section, fname, per_tca, values=tuple(values))
+        return ErrorSpec(name, section, fname, per_tca, values=tuple(values), modules=modules)
     if "dist" not in table:
         raise _err(path, "expected either values = [...] (grid) or dist = uniform, normal "
                          "or lognormal")
-    dist = _distribution(table, path, extra=("per_tca",))
+    dist = _distribution(table, path, extra=flags)
     if dist.kind != "lognormal":
         _check_support(dist, path, -1.0, True, None, "the factor 1 + e above 0, i.e. e")
-    return ErrorSpec(name, section, fname, per_tca, dist=dist)
+    return ErrorSpec(name, section, fname, per_tca, dist=dist, modules=modules)
 
 
 def parse_spec(text: str, root: Path | None = None, path: Path | None = None) -> SweepSpec:
@@ -520,8 +648,12 @@ def parse_spec(text: str, root: Path | None = None, path: Path | None = None) ->
     except tomllib.TOMLDecodeError as exc:
         raise SpecError(f"not valid TOML: {exc}") from None
     root = Path.cwd() if root is None else root
-    _unknown(data, ("study", "base", "grid", "random", "errors"), "")
-    controllers = _controller_values()
+    _unknown(data, ("study", "base", "arm", "grid", "random", "errors"), "")
+    if "arm" in data and "base" in data:
+        raise _err("arm", "an arm study has an [arm] table instead of [base]; give one of "
+                          "them")
+    arm = "arm" in data
+    controllers = ARM_CONTROLLERS if arm else _controller_values()
 
     study = _table(data.get("study", {}), "study")
     _unknown(study, ("name", "description", "seed", "samples"), "study")
@@ -537,19 +669,22 @@ def parse_spec(text: str, root: Path | None = None, path: Path | None = None) ->
     if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
         raise _err("study.samples", f"expected an integer >= 1, got {samples!r}")
 
-    base_t = _table(data.get("base", {}), "base")
-    _unknown(base_t, (*SCENARIO_DEFAULTS, "trajectory_options"), "base")
-    base = dict(SCENARIO_DEFAULTS)
+    table = "arm" if arm else "base"
+    fields = _ARM_FIELDS if arm else _FIELDS
+    defaults = ARM_DEFAULTS if arm else SCENARIO_DEFAULTS
+    base_t = _table(data.get(table, {}), table)
+    _unknown(base_t, (*defaults, "trajectory_options"), table)
+    base = dict(defaults)
     for key, v in base_t.items():
         if key != "trajectory_options":
-            base[key] = _value(key, v, f"base.{key}", controllers)
-    if base["plant"] is None:
+            base[key] = _value(key, v, f"{table}.{key}", controllers, arm)
+    if not arm and base["plant"] is None:
         base["plant"] = base["model"]
-    options = _options(base_t.get("trajectory_options", {}), "base.trajectory_options")
+    options = _options(base_t.get("trajectory_options", {}), f"{table}.trajectory_options")
 
     grid: list[tuple[str, tuple[Any, ...]]] = []
     grid_t = _table(data.get("grid", {}), "grid")
-    _unknown(grid_t, (*_FIELDS, "trajectory_options"), "grid")
+    _unknown(grid_t, (*fields, "trajectory_options"), "grid")
     for key, raw in grid_t.items():
         if key == "trajectory_options":
             for okey, oraw in _table(raw, "grid.trajectory_options").items():
@@ -558,25 +693,33 @@ def parse_spec(text: str, root: Path | None = None, path: Path | None = None) ->
                 _no_duplicates(vals, op)
                 grid.append((f"opt.{okey}", tuple(vals)))
             continue
-        vals = [_value(key, v, f"grid.{key}[{i}]", controllers)
+        vals = [_value(key, v, f"grid.{key}[{i}]", controllers, arm)
                 for i, v in enumerate(_list(raw, f"grid.{key}"))]
         _no_duplicates(vals, f"grid.{key}")
         grid.append((key, tuple(vals)))
 
     random: list[tuple[str, Distribution]] = []
     rand_t = _table(data.get("random", {}), "random")
-    rand_keys = [k for k, f in _FIELDS.items() if f.randomizable]
+    rand_keys = [k for k, f in fields.items() if f.randomizable]
     _unknown(rand_t, rand_keys, "random")
     for key, raw in rand_t.items():
         rp = f"random.{key}"
         if key in grid_t:
             raise _err(rp, f"also in grid.{key}: give an input either a grid or a distribution")
-        f = _FIELDS[key]
+        f = fields[key]
         dist = _distribution(_table(raw, rp), rp)
         _check_support(dist, rp, f.lower, f.strict, f.upper, key)
         random.append((key, dist))
 
-    errors = tuple(_error_spec(k, v, f"errors.{k}")
+    n_modules = 1
+    if arm:
+        if base["model"] is None and base["modules"] is None and not (
+                {"model", "modules"} & set(grid_t)):
+            base["model"] = "arm3"
+        n_modules = _arm_module_count(base, dict(grid), root)
+        if base["modules"] is None and "modules" not in grid_t and n_modules:
+            base["modules"] = n_modules
+    errors = tuple(_error_spec(k, v, f"errors.{k}", n_modules if arm else None)
                    for k, v in _table(data.get("errors", {}), "errors").items())
     targets = [(e.section, e.field, e.per_tca) for e in errors]
     for i, t in enumerate(targets):
@@ -592,10 +735,129 @@ def parse_spec(text: str, root: Path | None = None, path: Path | None = None) ->
     spec = SweepSpec(name=name, description=desc, seed=seed, samples=samples,
                      base=tuple(base.items()), options=tuple(options.items()),
                      grid=tuple(grid), random=tuple(random), errors=errors, root=root,
-                     path=path)
+                     path=path, system="arm" if arm else "wrist", n_modules=n_modules)
+    if arm:
+        _check_arm_references(spec)
+        return spec
     _check_references(spec)
     _check_parameter_sets(spec)
     return spec
+
+
+def _arm_combinations(base: Mapping[str, Any], grid: Mapping[str, tuple[Any, ...]]
+                      ) -> list[tuple[tuple[str, Any], ...]]:
+    """Every (model, modules, plant) of an arm study with the key path it came from."""
+    from itertools import product
+
+    dims = []
+    for key in ("model", "modules", "plant"):
+        where = f"grid.{key}" if key in grid else f"arm.{key}"
+        dims.append([(where, v) for v in grid.get(key, (base[key],))])
+    return [tuple(c) for c in product(*dims)]
+
+
+def _arm_module_count(base: Mapping[str, Any], grid: Mapping[str, tuple[Any, ...]],
+                      root: Path) -> int:
+    """Load every arm of an arm study; their module count (0 when a grid varies it).
+
+    Raises
+    ------
+    SpecError
+        An arm that cannot be read, or a model, module count and plant that disagree.
+    """
+    from tcawrist import params as tp
+
+    counts: set[int] = set()
+    for (mw, model), (nw, modules), (pw, plant) in _arm_combinations(base, grid):
+        try:
+            a = load_arm_set(model, modules if model is None else None, root)
+        except (tp.ParameterError, ValueError) as exc:
+            raise _err(mw if model is not None else nw, str(exc)) from None
+        if modules is not None and a.n_modules != modules:
+            raise _err(nw, f"the arm {model} has {a.n_modules} modules, modules = {modules}")
+        if plant is not None:
+            try:
+                b = load_arm_set(plant, None, root)
+            except (tp.ParameterError, ValueError) as exc:
+                raise _err(pw, str(exc)) from None
+            if b.n_modules != a.n_modules:
+                raise _err(pw, f"the plant {plant} has {b.n_modules} modules, the model "
+                               f"{a.name} {a.n_modules}")
+        counts.add(a.n_modules)
+    if len(counts) > 1 and "modules" not in grid:
+        raise _err("grid.model", f"the arms have {' and '.join(map(str, sorted(counts)))} "
+                                 f"modules; one study has one module count unless it grids "
+                                 f"modules = [...] (the default arm of each count)")
+    return counts.pop() if len(counts) == 1 else 0
+
+
+def _check_arm_references(spec: SweepSpec) -> None:
+    """Every (trajectory, options) of an arm study builds, and its tip path is inside the
+    inverse kinematics' reach of every arm."""
+    from itertools import product
+
+    import numpy as np
+
+    from tcawrist.control.arm_references import make_arm_reference
+
+    base, grid = spec.base_inputs, dict(spec.grid)
+    trajs = grid.get("trajectory", (base["trajectory"],))
+    opt_dims = [(k[4:], v) for k, v in spec.grid if k.startswith("opt.")]
+    where = "grid.trajectory_options" if opt_dims else "arm.trajectory_options"
+    arms = {(m, n): load_arm_set(m, n, spec.root)
+            for (_, m), (_, n), _ in _arm_combinations(base, grid)}
+    for traj in trajs:
+        for combo in product(*(v for _, v in opt_dims)) if opt_dims else [()]:
+            opts = dict(spec.options)
+            opts.update({k: val for (k, _), val in zip(opt_dims, combo, strict=True)})
+            for a in arms.values():
+                try:
+                    ref = make_arm_reference(traj, a, **opts)
+                    ref.ik.solve(ref.path.xy(np.linspace(0.0, ref.path.duration, 400)))
+                except (ValueError, TypeError) as exc:
+                    raise _err(where, f"trajectory {traj!r} on {a.name}: {exc}") from None
+
+
+def load_arm_set(model: str | None, modules: int | None, root: Path) -> Any:
+    """The arm of an arm study: a preset or a file relative to ``root``, or without
+    ``model`` the default arm of ``modules`` (:func:`tcawrist.experiments.arm.default_arm`;
+    ``arm3`` when neither is given).
+
+    Module files named by the arm file keep their path relative to ``root`` (so that a
+    case's id does not depend on where the study folder lies).
+
+    Raises
+    ------
+    tcawrist.params.ParameterError
+        Unknown preset, missing file or invalid content.
+    ValueError
+        The arm's module count differs from ``modules``.
+    """
+    import dataclasses
+
+    from tcawrist.arm_params import arm_presets, load_arm
+    from tcawrist.experiments.arm import default_arm
+
+    if model is None:
+        return default_arm(3 if modules is None else int(modules))
+    path = Path(model)
+    if model in arm_presets() and path.suffix != ".toml":
+        a = load_arm(model)
+    else:
+        a = load_arm(path if path.is_absolute() else root / path)
+        mods = []
+        for m in a.modules:
+            src = Path(m.source)
+            if src.is_absolute():
+                try:
+                    src = src.resolve().relative_to(Path(root).resolve())
+                except ValueError:
+                    pass
+            mods.append(dataclasses.replace(m, source=str(src)))
+        a = a.with_modules(mods)
+    if modules is not None and a.n_modules != modules:
+        raise ValueError(f"{model} has {a.n_modules} modules, modules = {modules}")
+    return a
 
 
 def _check_references(spec: SweepSpec) -> None:
