@@ -73,10 +73,13 @@ def test_a_true_bound_keeps_every_plant_of_the_family_below_t_max(seed):
 
 def test_reset_returns_to_the_guards_own_model():
     guard = ThermalGuard.for_model_error(CAL, 0.1, 0.3)
+    hot = [149.8, 149.8, 149.8]  # near T_max: the bound is below P_max and shows the model
+    guard.reset(hot)
     own = guard.limit().copy()
+    assert np.all(own < guard.p_max)
     guard.set_time_scale(0.5)
-    assert np.all(guard.limit() >= own) and guard.active_conductance_scale == 1.4
-    guard.reset()
+    assert np.all(guard.limit() > own + 0.05) and guard.active_conductance_scale == 1.4
+    guard.reset(hot)
     assert guard.active_conductance_scale == 0.7
     np.testing.assert_array_equal(guard.limit(), own)
 
