@@ -168,8 +168,9 @@ def register(app: typer.Typer) -> None:
         """Regenerate the paper's tables and figures on the digital twin.
 
         Runs every experiment (model validation, workspace, bandwidth, tracking matrix, mini
-        wrist, audit, plausibility) and writes report.md, report.html, results.json,
-        figures/ and logs/ into --out, with the paper's numbers beside ours.
+        wrist, audit, plausibility, and beyond the paper active cooling with fans) and writes
+        report.md, report.html, results.json, fans.json, figures/ and logs/ into --out, with
+        the paper's numbers beside ours.
         """
         import time
 
@@ -186,7 +187,7 @@ def register(app: typer.Typer) -> None:
         try:  # an earlier run's report is never replaced without --overwrite
             check_folder(out)
             check_outputs([(out / name, "--out") for name in
-                           ("report.md", "report.html", "results.json")],
+                           ("report.md", "report.html", "results.json", "fans.json")],
                           overwrite=overwrite)
         except OutputError as exc:
             typer.secho(f"error: {exc}", fg="red", err=True)

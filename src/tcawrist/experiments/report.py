@@ -41,7 +41,7 @@ __all__ = ["Table", "MARKS", "mark", "num", "improvement", "ImprovementRow",
            "validation_table", "workspace_table", "bandwidth_table", "tracking_table",
            "improvement_table", "sizes_text", "mini_table", "comparison_table",
            "implies_table", "plausible_claims_table", "disagreements", "errata_table",
-           "report_markdown", "write_report", "METRICS"]
+           "report_markdown", "write_report", "METRICS", "FAN_FIGURES"]
 
 METRICS = ("theta_rmse_deg", "theta_me_deg", "phi_rmse_deg", "phi_me_deg")
 TRAJ = ("circle", "star", "square")  # the paper's row order
@@ -589,7 +589,46 @@ def report_markdown(res: ReproductionResults) -> str:
            "\nThe tables of this report quote the paper's tables.\n",
            "## Not reproduced\n\nFig. \"demo2\" (the three-module arm) needs the multi-segment "
            "arm model, a separate piece of work.\n"]
+    if res.fans is not None:
+        from tcawrist.experiments.fans import format_fan_section
+
+        md.append(format_fan_section(res.fans, FAN_FIGURES))
     return "\n".join(md) + "\n"
+
+
+#: figures of the section "Beyond the paper: active cooling" (under ``figures/``)
+FAN_FIGURES = ("fans_bandwidth", "fans_top")
+
+
+def _fan_figures(res: ReproductionResults, figs: Path) -> None:
+    """The bandwidths beside the bounds, and the fastest runs' top views, passive vs fans."""
+    from tcawrist.experiments.fans import FAN_CONTROLLERS, SPEEDUPS
+    from tcawrist.viz import report_figures as rf
+
+    sec = res.fans
+    if sec is None:
+        return
+    rows = [(lab.upper(), b0.frequency_Hz, b1.frequency_Hz) for lab in FAN_CONTROLLERS
+            if (b0 := sec.bandwidth.get((lab, False))) is not None
+            and (b1 := sec.bandwidth.get((lab, True))) is not None]
+    bounds = {}
+    if sec.bound is not None:
+        bounds = {"passive bound": sec.bound.report.passive_limit_Hz,
+                  f"fan-limited bound (g_max = {sec.fan.max_gain:g})":
+                      sec.bound.report.fan_limit_Hz}
+    rf.fig_fan_bandwidth(rows, bounds, figs / "fans_bandwidth.png",
+                         "15° circle within 3°: closed loop vs the audit's bounds")
+    fastest = max((k.speedup for k in sec.tracking), default=max(SPEEDUPS))
+    panels = []
+    for traj in TRAJ:
+        runs = [(f"{lab.upper()} {'fans' if fans else 'passive'}", r.data, style)
+                for lab, styles in (("nmpc", ("b", "r")), ("pid", ("g", "m")))
+                for fans, style in zip((False, True), styles, strict=True)
+                if (r := sec.track(lab, fans, traj, fastest)) is not None]
+        if runs:
+            panels.append((f"{traj}, {fastest}x the paper's speed", runs))
+    rf.fig_top(panels, figs / "fans_top.png",
+               f"{fastest}x faster: passive cooling vs fans (top view)")
 
 
 def _figures(res: ReproductionResults, figs: Path) -> None:
@@ -634,11 +673,16 @@ def _figures(res: ReproductionResults, figs: Path) -> None:
 
 
 def write_report(res: ReproductionResults, out: Path) -> Path:
-    """Write report.md, report.html, results.json and the figures into ``out``."""
+    """Write report.md, report.html, results.json (and fans.json when the section "Beyond
+    the paper: active cooling" ran) and the figures into ``out``."""
     _figures(res, out / "figures")
+    _fan_figures(res, out / "figures")
     text = report_markdown(res)
     (out / "report.md").write_text(text)
     (out / "results.json").write_text(json.dumps(res.to_json(), indent=2, default=float) + "\n")
+    if res.fans is not None:
+        (out / "fans.json").write_text(json.dumps(res.fans.to_json(), indent=2, default=float)
+                                       + "\n")
     (out / "report.html").write_text(_html(text, out))
     return out / "report.md"
 

@@ -22,6 +22,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from tcawrist.experiments.fans import FAN_TASK_TYPES, FanSection, plan_fans
 from tcawrist.experiments.scenario import ControllerKind
 from tcawrist.experiments.tasks import (
     AuditResult,
@@ -73,7 +74,10 @@ def plan(quick: bool = False) -> tuple[Task, ...]:
     """All tasks of a reproduction run, longest first (so that workers finish together).
 
     ``quick``: the 50 g load left out, half a cycle per tracking run, one EXP period and a
-    coarser bandwidth bracket (25 % instead of 5 %); every table is still filled.
+    coarser bandwidth bracket (25 % instead of 5 %); every table is still filled. The
+    section "Beyond the paper: active cooling" (:func:`tcawrist.experiments.fans.plan_fans`)
+    follows the bandwidth searches; with ``quick`` it is small (the NMPC's bandwidth, the
+    circle at two speeds).
     """
     from tcawrist.experiments.common import fitted_sine_peak
 
@@ -84,6 +88,7 @@ def plan(quick: bool = False) -> tuple[Task, ...]:
     for preset, rel in ((MAIN_PRESET, 0.25 if quick else 0.05), (MINI_PRESET, 0.25)):
         for ctrl in (NMPC, PID):
             tasks.append(BandwidthTask(BandwidthKey(preset, ctrl), rel_tol=rel))
+    tasks += plan_fans(MAIN_PRESET, quick)
     tasks += [AuditTask(p) for p in AUDIT_PRESETS]
     tasks.append(WorkspaceTask(MAIN_PRESET))
     tasks.append(ValidationTask(MAIN_PRESET, fitted_sine_peak("calibrated_fit.json"), quick))
@@ -159,6 +164,9 @@ class ReproductionResults:
         Run facts.
     main_preset, mini_preset
         Which preset the behaviour tables and the mini table use.
+    fans
+        The section "Beyond the paper: active cooling" (None when it was not run); its
+        numbers go to ``fans.json``, not ``results.json``.
     """
 
     audits: Mapping[str, AuditResult]
@@ -170,6 +178,7 @@ class ReproductionResults:
     run: RunInfo
     main_preset: str = MAIN_PRESET
     mini_preset: str = MINI_PRESET
+    fans: FanSection | None = None
 
     @classmethod
     def collect(cls, tasks: Sequence[Task], results: Iterable[TaskResult], run: RunInfo,
@@ -182,9 +191,12 @@ class ReproductionResults:
         tracking: dict[TrackKey, TrackResult] = {}
         validation = workspace = None
         walls = {}
+        fan_results = []
         for t, r in zip(tasks, results, strict=True):
             walls[t.name] = float(r.wall_s)
-            if isinstance(r, AuditResult):
+            if isinstance(t, FAN_TASK_TYPES):
+                fan_results.append(r)
+            elif isinstance(r, AuditResult):
                 audits[r.preset] = r
             elif isinstance(r, ImpliesResult):
                 implies[r.preset] = r
@@ -199,8 +211,10 @@ class ReproductionResults:
             else:
                 raise TypeError(f"{t.name}: unexpected result {type(r).__name__}")
         run = RunInfo(run.quick, run.jobs, run.wall_s, run.seed, walls)
+        fans = (FanSection.collect(main_preset, fan_results, run.quick) if fan_results
+                else None)
         return cls(audits, implies, validation, workspace, bandwidth, tracking, run,
-                   main_preset, mini_preset)
+                   main_preset, mini_preset, fans)
 
     def track(self, preset: str, controller: ControllerKind, trajectory: str,
               load_g: float = 0.0, airflow: bool = False) -> TrackResult | None:
