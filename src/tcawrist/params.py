@@ -30,6 +30,7 @@ __all__ = [
     "TwinEffects",
     "FanPlacement",
     "FanParams",
+    "twin_fan",
     "WristParams",
     "load",
     "loads",
@@ -255,6 +256,15 @@ def _fan_power(v: float) -> str | None:
     return None if lo <= v <= hi else f"must be in [{lo:g}, {hi:g}] W"
 
 
+def _fan_scale3(v: tuple[float, ...]) -> str | None:
+    return None if all(0 <= x <= 2 for x in v) else "every factor must be in [0, 2]"
+
+
+def _fan_neighbour(v: float) -> str | None:
+    return None if 0 <= v < 0.5 else (
+        "must be in [0, 0.5) (the fan's own TCA keeps 1 - 2 x this fraction of its flow)")
+
+
 @dataclass(frozen=True)
 class FanParams:
     """Cooling fans as control inputs (optional ``[fan]`` section; docs/fans.md).
@@ -275,11 +285,34 @@ class FanParams:
                              doc="first-order time constant of the fan speed")
     power_W: float = _popt("power_W", 1.0, check=_fan_power,
                            doc="electrical power of one fan at full duty")
+    gain_scale: tuple[float, float, float] = _popt(
+        "gain_scale", (1.0, 1.0, 1.0), check=_fan_scale3, kind=tuple, n=3,
+        doc="per-TCA factor on max_gain (twin: fan-to-fan and mounting spread)")
+    neighbour_fraction: float = _popt(
+        "neighbour_fraction", 0.0, check=_fan_neighbour,
+        doc="per_tca: fraction of each fan's airflow reaching each of the two other TCAs")
 
     @property
     def count(self) -> int:
         """Number of fans: 3 (one per channel) or 1 (shared)."""
         return 3 if self.placement is FanPlacement.PER_TCA else 1
+
+
+#: The twin's fan effects (:func:`twin_fan`): per-TCA gain spread and airflow coupling.
+#: A 40 mm fan's flow differs by a few per cent from unit to unit and by mounting; a jet
+#: aimed at one TCA spreads, and about a tenth of it reaches each neighbour 120° away
+#: (docs/fans.md, "The twin").
+TWIN_FAN_GAIN_SCALE: tuple[float, float, float] = (1.04, 0.92, 0.97)
+TWIN_FAN_NEIGHBOUR_FRACTION = 0.1
+
+
+def twin_fan(fan: FanParams) -> FanParams:
+    """The twin's version of a ``[fan]`` section: the twin's gain spread (on top of the
+    section's own) and neighbour coupling (per-TCA fans only; a shared fan has none)."""
+    scale = tuple(a * b for a, b in zip(fan.gain_scale, TWIN_FAN_GAIN_SCALE, strict=True))
+    frac = TWIN_FAN_NEIGHBOUR_FRACTION if fan.placement is FanPlacement.PER_TCA else 0.0
+    return dataclasses.replace(fan, gain_scale=scale,
+                               neighbour_fraction=max(fan.neighbour_fraction, frac))
 
 
 _SECTIONS: dict[str, type] = {
@@ -610,8 +643,13 @@ def to_toml(p: WristParams) -> str:
         lines.append("\n[fan]")
         for f in dataclasses.fields(p.fan):
             v = getattr(p.fan, f.name)
-            lines.append(f"{f.metadata['toml']} = " + (
-                _quote(v.value) if isinstance(v, enum.Enum) else _fmt(v / f.metadata["scale"])))
+            if isinstance(v, enum.Enum):
+                txt = _quote(v.value)
+            elif isinstance(v, tuple):
+                txt = _fmt(tuple(x / f.metadata["scale"] for x in v))
+            else:
+                txt = _fmt(v / f.metadata["scale"])
+            lines.append(f"{f.metadata['toml']} = {txt}")
     return "\n".join(lines) + "\n"
 
 

@@ -122,10 +122,11 @@ class ClosedLoopResult:
     reference : ndarray (n+1, 2 n_modules)
         Reference ``(theta, phi)`` (rad), ``[theta_1, phi_1, ..., theta_n, phi_n]``.
     u : ndarray (n+1, n_channels)
-        Powers applied (W), after the guard and the plant's own limits.
+        Powers applied (W), after the guard and the plant's own limits; with fans, the
+        last ``n_fans`` columns are the fan duties applied (0..1).
     u_requested : ndarray (n+1, n_channels)
-        Powers the controller asked for (W; zero after an exception).
-    temperature_estimate : ndarray (n+1, n_channels)
+        Powers (and fan duties) the controller asked for (zero after an exception).
+    temperature_estimate : ndarray (n+1, n_heaters)
         The guard's host-side temperature estimate (°C).
     status : list of Status
         Controller status per row.
@@ -145,6 +146,8 @@ class ClosedLoopResult:
         Per-period extra columns of the plant (rig timing and link health).
     diagnostics : dict
         End-of-run statistics of the plant (timing, link counters).
+    n_fans : int
+        Fan channels, the last ``n_fans`` columns of ``u`` (``PlantSpec.n_fans``).
     """
 
     t: np.ndarray
@@ -164,8 +167,18 @@ class ClosedLoopResult:
     guard_clips: int = 0
     plant_columns: dict[str, np.ndarray] = field(default_factory=dict)
     diagnostics: dict[str, Any] = field(default_factory=dict)
+    n_fans: int = 0
 
     # ------------------------------------------------------------------ views
+    @property
+    def powers(self) -> np.ndarray:
+        """Heater powers applied (W), (n+1, n_heaters)."""
+        return self.u[:, :self.u.shape[1] - self.n_fans]
+
+    @property
+    def fan_duty(self) -> np.ndarray:
+        """Fan duties applied (0..1), (n+1, n_fans); empty without fans."""
+        return self.u[:, self.u.shape[1] - self.n_fans:]
     @property
     def completed(self) -> bool:
         """Whether the run lasted its whole duration."""
@@ -205,8 +218,10 @@ class ClosedLoopResult:
     def columns(self) -> dict[str, np.ndarray]:
         """All log columns in file units (degrees, W, °C, s); see :func:`log_columns`."""
         n_mod = self.measurement.shape[1] // 2
-        n_ch = self.u.shape[1]
-        names = _log_names(n_mod, n_ch, self.has_true_state, tuple(self.plant_columns))
+        n_all = self.u.shape[1]
+        n_ch = n_all - self.n_fans  # heaters
+        names = _log_names(n_mod, n_all, self.has_true_state, tuple(self.plant_columns),
+                           self.n_fans)
         cols: dict[str, np.ndarray] = {"t_s": self.t}
         if self.has_true_state:
             if n_mod == 1:
@@ -233,6 +248,9 @@ class ClosedLoopResult:
             cols[f"P{i + 1}_W"] = self.u[:, i]
         for i in range(n_ch):
             cols[f"P{i + 1}_req_W"] = self.u_requested[:, i]
+        for j in range(self.n_fans):
+            cols[f"fan{j + 1}_duty"] = self.u[:, n_ch + j]
+            cols[f"fan{j + 1}_req_duty"] = self.u_requested[:, n_ch + j]
         for i in range(n_ch):
             cols[f"T{i + 1}_est_C"] = self.temperature_estimate[:, i]
         code = np.array([STATUS_CODES[s] for s in self.status], float)
@@ -263,18 +281,25 @@ class ClosedLoopResult:
         m = self.metrics_from(t0 if self.t[-1] >= t0 else 0.0).to_dict(degrees=True)
         periods = max(len(self.t) - 1, 1)
         n_mod = self.measurement.shape[1] // 2
-        temps = self.x[:, 4 * n_mod:4 * n_mod + self.u.shape[1]]
+        P = self.powers
+        temps = self.x[:, 4 * n_mod:4 * n_mod + P.shape[1]]
+        fans = {}
+        if self.n_fans:
+            fans = {"mean_fan_duty": float(np.mean(self.fan_duty[:-1]))
+                    if len(self.t) > 1 else 0.0,
+                    "max_fan_duty": float(np.max(self.fan_duty))}
         return {
             "metrics": m,
             "metrics_from_s": t0,
             "metrics_source": "true state" if self.has_true_state else "measurement",
             "stop_reason": self.stop_reason,
-            "max_power_W": float(np.max(self.u)),
-            "min_power_W": float(np.min(self.u)),
+            "max_power_W": float(np.max(P)),
+            "min_power_W": float(np.min(P)),
             "max_temperature_C": (float(np.max(temps)) if self.has_true_state else None),
             "max_temperature_estimate_C": float(np.max(self.temperature_estimate)),
-            "energy_J": float(np.sum(self.u[:-1]) * (self.t[1] - self.t[0]))
+            "energy_J": float(np.sum(P[:-1]) * (self.t[1] - self.t[0]))
             if len(self.t) > 1 else 0.0,
+            **fans,
             "status_counts": self.status_counts(),
             "fallbacks": self.fallbacks,
             "guard_clips": self.guard_clips,
@@ -288,10 +313,10 @@ class ClosedLoopResult:
         }
 
 
-def _log_names(n_mod: int, n_ch: int, true_state: bool, extra: tuple[str, ...]
-               ) -> tuple[str, ...]:
+def _log_names(n_mod: int, n_ch: int, true_state: bool, extra: tuple[str, ...],
+               n_fans: int = 0) -> tuple[str, ...]:
     """:func:`log_columns`, with per-module true-state and reference columns for n > 1."""
-    names = log_columns(n_mod, n_ch, true_state, extra)
+    names = log_columns(n_mod, n_ch, true_state, extra, n_fans)
     if n_mod == 1:
         return names
     per = {"theta_deg": [f"{q}{m + 1}_deg" for m in range(n_mod) for q in ("theta", "phi")],
@@ -319,9 +344,14 @@ def _describe(owner: Any) -> str | None:
 
 
 def _default_guard(controller: Controller, plant: Any, dt: float) -> ThermalGuard:
+    fans = int(getattr(plant.spec, "n_fans", 0))
     for owner in (controller, plant):
         model = getattr(owner, "model", None)
         if model is not None and hasattr(model, "params"):
+            if fans and getattr(model.params, "fan", None) is not None:
+                from tcawrist.control.fan_guard import FanGuard
+
+                return FanGuard(model.params, dt)
             return ThermalGuard(model.params, dt)
     raise LoopError("run_closed_loop: neither the controller nor the plant has a model with "
                     "parameters; pass guard=ThermalGuard(params, dt)")
@@ -411,10 +441,14 @@ def run_closed_loop(controller: Controller, plant: Plant, reference: Any, durati
         raise ValueError(f"run_closed_loop: duration {duration} s is shorter than one period "
                         f"({dt} s)")
     n_ch, n_mod = spec.n_channels, spec.n_modules
+    n_fans = int(getattr(spec, "n_fans", 0))
+    n_heat = n_ch - n_fans
     guard = guard if guard is not None else _default_guard(controller, plant, dt)
-    if guard.n != n_ch:
-        raise LoopError(f"run_closed_loop: the guard has {guard.n} channels, the plant "
-                        f"{n_ch}")
+    guard_channels = int(getattr(guard, "n_channels", guard.n))
+    if guard_channels != n_ch:
+        raise LoopError(f"run_closed_loop: the guard has {guard_channels} channels, the "
+                        f"plant {n_ch}" + (f" ({n_fans} of them fans: use a FanGuard)"
+                                           if n_fans else ""))
     guard.set_power_limits(spec.max_power_W)
     attach = getattr(controller, "attach", None)
     if attach is not None:
@@ -432,7 +466,7 @@ def run_closed_loop(controller: Controller, plant: Plant, reference: Any, durati
     stop = getattr(plant, "stop", None)
 
     if initial_temperatures is None and x0 is not None:
-        initial_temperatures = np.asarray(x0, float)[4:4 + n_ch]
+        initial_temperatures = np.asarray(x0, float)[4:4 + n_heat]
     if initial_temperatures is None and memory is not None:
         initial_temperatures = memory.recall(guard)
     guard.reset(initial_temperatures)
@@ -447,7 +481,7 @@ def run_closed_loop(controller: Controller, plant: Plant, reference: Any, durati
     ref_th, ref_ph = (_module_refs(v, ref_shape) for v in reference.at(T_all))
     X = np.full((rows, 7 * n_mod), np.nan)
     M = np.full((rows, 2 * n_mod), np.nan)
-    U, Ureq, Test = np.zeros((rows, n_ch)), np.zeros((rows, n_ch)), np.zeros((rows, n_ch))
+    U, Ureq, Test = np.zeros((rows, n_ch)), np.zeros((rows, n_ch)), np.zeros((rows, n_heat))
     solve, call = np.zeros(rows), np.zeros(rows)
     status: list[Status] = []
     events: list[LoopEvent] = []
@@ -558,7 +592,7 @@ def run_closed_loop(controller: Controller, plant: Plant, reference: Any, durati
             k += 1  # period k - 1 is complete: a failing observer cannot lose it
             if observers:
                 row = _row(k - 1, X, M, ref_th[idx], ref_ph[idx], U, Ureq, Test, stat, st,
-                           call[k - 1], extra_cols, t, has_state, n_mod)
+                           call[k - 1], extra_cols, t, has_state, n_mod, n_fans)
                 for ob in observers:
                     ob.on_period(row)
             if on_progress is not None and t >= next_progress:
@@ -594,7 +628,7 @@ def run_closed_loop(controller: Controller, plant: Plant, reference: Any, durati
         status, solve[:end], call[:end], events, has_state,
         {k_: v for k_, v in info.items() if v is not None}, stop_reason, guard.clip_count,
         {name: col[:end] for name, col in extra_cols.items()},
-        diagnostics() if diagnostics is not None else {})
+        diagnostics() if diagnostics is not None else {}, n_fans)
     for ob in observers:
         on_end = getattr(ob, "on_end", None)
         if on_end is not None:
@@ -604,9 +638,10 @@ def run_closed_loop(controller: Controller, plant: Plant, reference: Any, durati
 
 def _row(k: int, X: np.ndarray, M: np.ndarray, rth: Any, rph: Any, U: np.ndarray,
          Ureq: np.ndarray, Test: np.ndarray, stat: Status, solve: float, call: float,
-         extra: dict[str, np.ndarray], t: float, has_state: bool, n_mod: int
-         ) -> dict[str, float]:
+         extra: dict[str, np.ndarray], t: float, has_state: bool, n_mod: int,
+         n_fans: int = 0) -> dict[str, float]:
     """One log row (file units) of period ``k`` (``rth``, ``rph``: (n,) for n > 1)."""
+    n_heat = U.shape[1] - n_fans
     row: dict[str, float] = {"t_s": t}
     if has_state:
         x = X[k]
@@ -618,7 +653,7 @@ def _row(k: int, X: np.ndarray, M: np.ndarray, rth: Any, rph: Any, U: np.ndarray
             row[f"phi{m + 1}_deg"] = x[2 * m + 1] * _RAD2DEG
             row[f"dtheta{m + 1}_deg_s"] = x[2 * n_mod + 2 * m] * _RAD2DEG
             row[f"dphi{m + 1}_deg_s"] = x[2 * n_mod + 2 * m + 1] * _RAD2DEG
-        for i in range(U.shape[1]):
+        for i in range(n_heat):
             row[f"T{i + 1}_C"] = x[4 * n_mod + i]
     for m in range(n_mod):
         sfx = "" if n_mod == 1 else str(m + 1)
@@ -631,11 +666,15 @@ def _row(k: int, X: np.ndarray, M: np.ndarray, rth: Any, rph: Any, U: np.ndarray
         for m in range(n_mod):
             row[f"ref_theta{m + 1}_deg"] = float(rth[m]) * _RAD2DEG
             row[f"ref_phi{m + 1}_deg"] = float(rph[m]) * _RAD2DEG
-    for i in range(U.shape[1]):
+    for i in range(n_heat):
         row[f"P{i + 1}_W"] = U[k, i]
-    for i in range(U.shape[1]):
+    for i in range(n_heat):
         row[f"P{i + 1}_req_W"] = Ureq[k, i]
-    for i in range(U.shape[1]):
+    for j in range(n_fans):
+        row[f"fan{j + 1}_duty"] = U[k, n_heat + j]
+    for j in range(n_fans):
+        row[f"fan{j + 1}_req_duty"] = Ureq[k, n_heat + j]
+    for i in range(n_heat):
         row[f"T{i + 1}_est_C"] = Test[k, i]
     row["status_code"] = STATUS_CODES[stat]
     row["solve_time_s"] = solve

@@ -11,10 +11,19 @@ air, and the air speed proportional to the fan speed. The fan speed follows the 
 ``v`` with a first-order spin-up lag ``tau ds/dt = v - s`` and its electrical power follows
 the fan affinity law, ``P_fan = P_fan,max v^3``.
 
-Everything here is pure numpy on the per-channel thermal law of
-:class:`~tcawrist.model.thermal.ThermalStep`: the fan only sets the conductance multiplier
-``1 + g(s)`` of :meth:`ThermalStep.step_with`. The Lagrangian model and the simulator's
-compiled functions do not see fans yet.
+Airflow reaches the TCAs through a mixing matrix ``W`` (3 x fans): the air at TCA ``i``
+is ``sigma_i = sum_j W_ij s_j`` in units of one fan's full flow, and ``g_i = g_max k_i
+G(sigma_i)`` with a per-TCA factor ``k_i`` (``gain_scale``). One fan per TCA with a
+fraction ``c`` of its flow reaching each of the two neighbours: ``W = (1 - 2c) I + c (J - I)``
+(rows sum to 1, so all fans at full speed give every TCA ``g_max k_i``); one shared fan:
+``W`` is a column of ones. The shape law ``G(sigma) = sigma^m`` is continued linearly
+below ``sigma_0 = 1e-3`` (:data:`LINEAR_BELOW`): ``G(0) = 0`` exactly and a finite slope,
+which the adaptive integrator's Jacobian and the NMPC's linearisation need
+(``sigma^m`` has an infinite slope at 0; a real fan does not turn at 0.1 % duty anyway).
+
+:func:`shape` and :func:`mixing_matrix` are the one place of the law: the numpy methods of
+:class:`FanModel` and the CasADi model (:mod:`tcawrist.model.lagrangian`) both use them.
+The fan only sets the conductance multiplier ``1 + g`` of :meth:`ThermalStep.step_with`.
 """
 
 from __future__ import annotations
@@ -28,10 +37,43 @@ import numpy as np
 from tcawrist.model.thermal import ThermalStep
 from tcawrist.params import FanParams, FanPlacement
 
-__all__ = ["FanModel", "FanThermalRun", "simulate_thermal"]
+__all__ = ["FanModel", "FanThermalRun", "simulate_thermal", "shape", "mixing_matrix",
+           "LINEAR_BELOW"]
 
 #: Number of channels (TCA sides) of the wrist.
 N_CHANNELS = 3
+#: Below this airflow (fraction of full) the shape law ``sigma^m`` is continued linearly.
+LINEAR_BELOW = 1e-3
+
+
+def shape(sigma: Any, exponent: Any, below: float = LINEAR_BELOW) -> Any:
+    """``G(sigma) = sigma^m`` for ``sigma >= sigma_0``, ``sigma_0^(m-1) sigma`` below.
+
+    Works on numpy arrays and on CasADi symbols (``sigma`` already in [0, 1]). Continuous
+    at ``sigma_0``, exactly 0 at 0 and 1 at 1, monotone, with a finite slope everywhere.
+    """
+    try:
+        import casadi as ca
+        symbolic = isinstance(sigma, ca.SX | ca.MX) or isinstance(exponent, ca.SX | ca.MX)
+    except ImportError:  # pragma: no cover - casadi is a dependency
+        symbolic = False
+    if symbolic:
+        return ca.if_else(sigma < below, below ** (exponent - 1) * sigma,
+                          ca.fmax(sigma, below) ** exponent)
+    sigma = np.asarray(sigma, float)
+    return np.where(sigma < below, below ** (exponent - 1.0) * sigma,
+                    np.maximum(sigma, below) ** exponent)
+
+
+def mixing_matrix(placement: FanPlacement, neighbour_fraction: float = 0.0) -> np.ndarray:
+    """``W`` (3 x fans): airflow reaching each TCA per unit of each fan's speed.
+
+    One fan per TCA: ``(1 - 2c) I + c (J - I)``; one shared fan: a column of ones.
+    """
+    if placement is FanPlacement.SHARED:
+        return np.ones((N_CHANNELS, 1))
+    c = float(neighbour_fraction)
+    return (1.0 - 3.0 * c) * np.eye(N_CHANNELS) + c * np.ones((N_CHANNELS, N_CHANNELS))
 
 
 @dataclass(frozen=True)
@@ -50,6 +92,10 @@ class FanModel:
         Electrical power of one fan at full duty (W).
     placement : FanPlacement
         One fan per channel (commands of shape (3,)) or one shared fan (shape (1,)).
+    gain_scale : tuple of float
+        Per-TCA factor ``k_i`` on ``g_max`` (the twin's spread; 1 in a nominal model).
+    neighbour_fraction : float
+        One fan per TCA: fraction ``c`` of each fan's airflow reaching each other TCA.
     """
 
     max_gain: float
@@ -57,6 +103,15 @@ class FanModel:
     spin_up_s: float
     power_W: float
     placement: FanPlacement = FanPlacement.PER_TCA
+    gain_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    neighbour_fraction: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "gain_scale", tuple(float(x) for x in self.gain_scale))
+        object.__setattr__(self, "_mix", mixing_matrix(self.placement,
+                                                       self.neighbour_fraction))
+        object.__setattr__(self, "_identity", self.placement is FanPlacement.PER_TCA
+                           and self.neighbour_fraction == 0.0)
 
     @classmethod
     def of(cls, fan: FanParams | Any) -> FanModel | None:
@@ -65,29 +120,55 @@ class FanModel:
             fan = getattr(fan, "fan", None)
             if fan is None:
                 return None
-        return cls(fan.max_gain, fan.exponent, fan.spin_up_s, fan.power_W, fan.placement)
+        return cls(fan.max_gain, fan.exponent, fan.spin_up_s, fan.power_W, fan.placement,
+                   fan.gain_scale, fan.neighbour_fraction)
 
     @property
     def count(self) -> int:
         """Number of fans (independent commands)."""
         return N_CHANNELS if self.placement is FanPlacement.PER_TCA else 1
 
+    @property
+    def mixing(self) -> np.ndarray:
+        """``W`` (3 x count): airflow at each TCA per unit of each fan's speed (a copy)."""
+        return self._mix.copy()
+
+    @property
+    def channel_gains(self) -> np.ndarray:
+        """``g_max k_i`` (3,): each TCA's gain with every fan at full speed."""
+        return self.max_gain * np.asarray(self.gain_scale, float)
+
     def channels(self, v: Any) -> np.ndarray:
-        """Per-channel values (3,) of fan quantities given per fan (``count``,) or as a scalar."""
+        """Airflow at each TCA (..., 3), in units of one fan's full flow, of fan speeds
+        given per fan (..., ``count``) or as a scalar (every fan alike).
+
+        ``W @ s`` (:func:`mixing_matrix`): the identity for one fan per TCA without
+        coupling, a broadcast for one shared fan.
+        """
         arr = np.asarray(v, float)
         if arr.ndim == 0:
             return np.full(N_CHANNELS, float(arr))
-        if arr.shape[-1] == self.count:
-            return np.repeat(arr, N_CHANNELS, axis=-1) if self.count == 1 else arr.copy()
-        raise ValueError(f"FanModel: expected {self.count} fan value(s) per step, got shape "
-                         f"{arr.shape}")
+        if arr.shape[-1] != self.count:
+            raise ValueError(f"FanModel: expected {self.count} fan value(s) per step, got "
+                             f"shape {arr.shape}")
+        if self._identity:
+            return arr.copy()
+        if self.count == 1:
+            return np.repeat(arr, N_CHANNELS, axis=-1)
+        return arr @ self._mix.T
 
     def gain(self, s: Any) -> np.ndarray:
-        """``g(s) = g_max s^m`` (dimensionless) at fan speeds ``s`` clipped to [0, 1]."""
-        return self.max_gain * np.clip(np.asarray(s, float), 0.0, 1.0) ** self.exponent
+        """``g_i = g_max k_i G(sigma_i)`` (dimensionless) at airflows ``sigma`` (..., 3), or
+        a scalar, clipped to [0, 1] (:func:`shape`: ``sigma^m`` above ``1e-3``)."""
+        sig = np.clip(np.asarray(s, float), 0.0, 1.0)
+        k = np.asarray(self.gain_scale, float)
+        if sig.ndim == 0 or sig.shape[-1] != N_CHANNELS:
+            k = self.max_gain  # a scalar or per-fan quantity: the nominal gain
+            return k * shape(sig, self.exponent)
+        return self.max_gain * k * shape(sig, self.exponent)
 
     def multiplier(self, s: Any) -> np.ndarray:
-        """Conductance multiplier ``1 + g(s)``; exactly 1.0 at ``s = 0``."""
+        """Conductance multiplier ``1 + g`` at airflows ``s``; exactly 1.0 at ``s = 0``."""
         return 1.0 + self.gain(s)
 
     def conductance(self, lam0: Any, s: Any) -> np.ndarray:
@@ -119,8 +200,13 @@ class FanModel:
 
     @property
     def max_multiplier(self) -> float:
-        """``1 + g_max``: the conductance multiplier at full speed."""
+        """``1 + g_max``: the nominal conductance multiplier at full speed."""
         return 1.0 + self.max_gain
+
+    def speed_mean(self, s: Any, v: Any, h: float) -> np.ndarray:
+        """Mean speed over a step ``h`` from ``s`` under the duty ``v`` (see
+        :meth:`speed_step`)."""
+        return self.speed_step(s, v, h)[1]
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,11 @@ compile their functions from :func:`build`. The derivation is in docs/model.md.
 Generalized coordinates are either the tilt coordinates ``(tx, ty)`` (default, regular at
 ``theta = 0``) or the paper's polar ``(theta, phi)``. Model constants may be numbers or
 CasADi symbols (identification makes some of them symbolic).
+
+A parameter set with a ``[fan]`` section adds fan duties as inputs (after the three heater
+powers) and, with a spin-up lag, the fan speeds as states (after the temperatures): forced
+convection multiplies each conductance by ``1 + g_i`` (:mod:`tcawrist.model.fan`,
+docs/fans.md). Without fans the expressions are the ones of the model without them.
 """
 
 from __future__ import annotations
@@ -20,12 +25,13 @@ from typing import Any
 
 import casadi as ca
 
+from tcawrist.model.fan import mixing_matrix, shape
 from tcawrist.model.kinematics import TCA_ANGLES_RAD
 from tcawrist.params import WristParams
 
 __all__ = [
     "Coords", "Links", "Plate", "WristExpressions", "CONSTANTS", "constants", "param_vector",
-    "symbolic_constants", "build",
+    "symbolic_constants", "build", "FanLayout", "fan_constants", "fan_param_vector",
 ]
 
 
@@ -65,6 +71,69 @@ CONSTANTS: tuple[tuple[str, int], ...] = (
 N_CONSTANTS = sum(n for _, n in CONSTANTS)
 
 
+@dataclass(frozen=True)
+class FanLayout:
+    """The fan inputs of a model: ``count`` duty commands (3: one per TCA; 1: shared), and
+    whether the fan speeds lag the duties (then they are ``count`` more states)."""
+
+    count: int
+    lagged: bool = True
+
+    def __post_init__(self) -> None:
+        if self.count not in (1, 3):
+            raise ValueError(f"FanLayout: count must be 1 or 3, got {self.count}")
+
+    @classmethod
+    def of(cls, p: WristParams) -> FanLayout | None:
+        """The layout of a parameter set's ``[fan]`` section (None without one)."""
+        if p.fan is None:
+            return None
+        return cls(p.fan.count, p.fan.spin_up_s > 0.0)
+
+    @property
+    def n_states(self) -> int:
+        """Fan-speed states (``count`` with a spin-up lag, else 0)."""
+        return self.count if self.lagged else 0
+
+    @property
+    def tag(self) -> str:
+        """Short name used for compiled libraries."""
+        return f"fan{self.count}{'lag' if self.lagged else ''}"
+
+    def constants(self) -> tuple[tuple[str, int], ...]:
+        """Names and sizes of the fan constants (order of :func:`fan_param_vector`)."""
+        return (("fan_gain", 3), ("fan_exponent", 1), ("fan_rate", 1),
+                ("fan_mix", 3 * self.count))
+
+
+def fan_constants(p: WristParams) -> dict[str, Any]:
+    """Numeric fan constants of a parameter set with a ``[fan]`` section.
+
+    ``fan_gain``: ``g_max k_i`` per TCA; ``fan_exponent``: ``m``; ``fan_rate``:
+    ``1 / spin_up_s`` (0 without a lag: the speed is the duty); ``fan_mix``: the mixing
+    matrix ``W`` (3 x count) row by row.
+    """
+    f = p.fan
+    if f is None:
+        raise ValueError(f"parameter set {p.name!r} has no [fan] section")
+    return {"fan_gain": tuple(f.max_gain * k for k in f.gain_scale),
+            "fan_exponent": f.exponent,
+            "fan_rate": 1.0 / f.spin_up_s if f.spin_up_s > 0 else 0.0,
+            "fan_mix": tuple(mixing_matrix(f.placement, f.neighbour_fraction).ravel())}
+
+
+def fan_param_vector(p: WristParams) -> list[float]:
+    """The fan constants of a parameter set as one flat vector (empty without fans)."""
+    layout = FanLayout.of(p)
+    if layout is None:
+        return []
+    k = fan_constants(p)
+    out: list[float] = []
+    for name, n in layout.constants():
+        out.extend(k[name] if n > 1 else [k[name]])
+    return out
+
+
 def param_vector(p: WristParams) -> list[float]:
     """The model constants of a parameter set as one flat vector (order of CONSTANTS)."""
     k = constants(p)
@@ -74,12 +143,14 @@ def param_vector(p: WristParams) -> list[float]:
     return out
 
 
-def symbolic_constants() -> tuple[dict[str, Any], ca.SX]:
-    """Constants as entries of one symbolic vector ``pvec`` (for compiled functions)."""
-    pvec = ca.SX.sym("p", N_CONSTANTS)
+def symbolic_constants(fans: FanLayout | None = None) -> tuple[dict[str, Any], ca.SX]:
+    """Constants as entries of one symbolic vector ``pvec`` (for compiled functions); with
+    ``fans``, the fan constants follow the model's (:func:`fan_param_vector`)."""
+    layout = CONSTANTS + (fans.constants() if fans is not None else ())
+    pvec = ca.SX.sym("p", sum(n for _, n in layout))
     k: dict[str, Any] = {}
     i = 0
-    for name, n in CONSTANTS:
+    for name, n in layout:
         k[name] = tuple(pvec[i + j] for j in range(n)) if n > 1 else pvec[i]
         i += n
     return k, pvec
@@ -131,11 +202,12 @@ class WristExpressions:
     Attributes
     ----------
     q, dq, T, u : SX
-        Generalized coordinates (2), their rates (2), TCA temperatures (3, °C), powers (3, W).
+        Generalized coordinates (2), their rates (2), TCA temperatures (3, °C), inputs:
+        powers (3, W), then the fan duties (``fans.count``, in [0, 1]) where there are fans.
     x : SX
-        State ``[q, dq, T]`` (7).
+        State ``[q, dq, T]`` (7), then the fan speeds (``fans.n_states``).
     xdot : SX
-        ``dx/dt`` (7).
+        ``dx/dt``.
     mass : SX
         Mass matrix M(q) (2x2).
     kinetic, gravity, spring : SX
@@ -144,6 +216,10 @@ class WristExpressions:
         TCA lengths (m) and tensions (N).
     tilt : SX
         Tilt coordinates (tx, ty) as functions of q.
+    fans : FanLayout or None
+        The fan inputs (None: no fans).
+    multiplier : SX
+        Conductance multiplier ``1 + g_i`` of forced convection (3; 1 without fans).
     """
 
     coords: Coords
@@ -161,6 +237,8 @@ class WristExpressions:
     tension: ca.SX
     tilt: ca.SX
     qddot: ca.SX
+    fans: FanLayout | None = None
+    multiplier: ca.SX | None = None
 
 
 def build(
@@ -168,6 +246,7 @@ def build(
     coords: Coords | str = Coords.TILT,
     links: Links | str = Links.DERIVED,
     plate: Plate | str = Plate.DERIVED,
+    fans: FanLayout | None = None,
 ) -> WristExpressions:
     """Build the symbolic wrist model.
 
@@ -183,12 +262,16 @@ def build(
     plate
         ``"derived"`` end-plate kinetic energy from ^oT_e, or the printed ``"paper"`` T0
         (polar coordinates only).
+    fans
+        Fan inputs (:class:`FanLayout`; ``k`` then holds the fan constants of
+        :func:`fan_constants`), or None for none.
     """
     coords, links, plate = Coords(coords), Links(links), Plate(plate)
     if coords is Coords.TILT and (links is Links.PAPER or plate is Plate.PAPER):
         raise ValueError("the printed ('paper') relations need coords='polar'")
     q, dq = ca.SX.sym("q", 2), ca.SX.sym("dq", 2)
-    T, u = ca.SX.sym("T", 3), ca.SX.sym("u", 3)
+    n_fan = 0 if fans is None else fans.count
+    T, u = ca.SX.sym("T", 3), ca.SX.sym("u", 3 + n_fan)
     h, r, l2, d0 = k["h"], k["r"], k["l2"], k["delta0"]
     M, m, g = k["M"], k["m"], k["g"]
     I_perp, I_axis = k["I_link"][0], k["I_link"][1]
@@ -277,9 +360,35 @@ def build(
     qdd = ca.solve(Mq, rhs)
 
     lam = ca.vertcat(*k["lam"]) * (1 + k["kappa"] * dT)
-    Tdot = (u - lam * dT) / ca.vertcat(*k["C_th"])  # Eq. (1)
     x = ca.vertcat(q, dq, T)
-    xdot = ca.vertcat(dq, qdd, Tdot)
+    if fans is None:
+        Tdot = (u - lam * dT) / ca.vertcat(*k["C_th"])  # Eq. (1)
+        xdot = ca.vertcat(dq, qdd, Tdot)
+        return WristExpressions(coords=coords, q=q, dq=dq, T=T, u=u, x=x, xdot=xdot, mass=Mq,
+                                kinetic=kin, gravity=grav, spring=spring, lengths=L,
+                                tension=tension, tilt=tilt, qddot=qdd,
+                                multiplier=ca.SX.ones(3))
+    # forced convection (model/fan.py): speeds s lag the duties v; airflow W s at each TCA
+    duty = ca.fmin(ca.fmax(u[3:], 0.0), 1.0)
+    if fans.lagged:
+        speed = ca.SX.sym("s", fans.count)
+        x = ca.vertcat(x, speed)
+        sdot = (duty - speed) * k["fan_rate"]
+    else:
+        speed, sdot = duty, ca.SX(0, 1)
+    speed = ca.fmin(ca.fmax(speed, 0.0), 1.0)
+    mix = k["fan_mix"]
+    mult = []
+    for i in range(3):
+        sigma = mix[i * fans.count] * speed[0]
+        for j in range(1, fans.count):
+            sigma = sigma + mix[i * fans.count + j] * speed[j]
+        sigma = ca.fmin(ca.fmax(sigma, 0.0), 1.0)
+        mult.append(1.0 + k["fan_gain"][i] * shape(sigma, k["fan_exponent"]))
+    multiplier = ca.vertcat(*mult)
+    Tdot = (u[:3] - lam * multiplier * dT) / ca.vertcat(*k["C_th"])  # Eq. (1), fans on
+    xdot = ca.vertcat(dq, qdd, Tdot, sdot)
     return WristExpressions(coords=coords, q=q, dq=dq, T=T, u=u, x=x, xdot=xdot, mass=Mq,
                             kinetic=kin, gravity=grav, spring=spring, lengths=L,
-                            tension=tension, tilt=tilt, qddot=qdd)
+                            tension=tension, tilt=tilt, qddot=qdd, fans=fans,
+                            multiplier=multiplier)

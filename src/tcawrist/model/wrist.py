@@ -8,6 +8,12 @@ coordinates and integrates in them.
 
 All compiled functions take the model constants as an input vector, so that one compiled
 library serves every parameter set of a variant.
+
+A parameter set with a ``[fan]`` section gives a model with fan inputs: ``u = [P1, P2, P3,
+v1, ...]`` (``v`` the fan duties in [0, 1]) and, with a spin-up lag, the fan speeds as
+states after the temperatures, ``x = [theta, phi, dtheta, dphi, T1, T2, T3, s1, ...]``
+(docs/fans.md). Its compiled functions take ``p_full``: the model constants followed by
+the fan constants.
 """
 
 from __future__ import annotations
@@ -25,10 +31,12 @@ from tcawrist.model import kinematics as kin
 from tcawrist.model.compiled import compile_functions, compiler_available
 from tcawrist.model.lagrangian import (
     Coords,
+    FanLayout,
     Links,
     Plate,
     WristExpressions,
     build,
+    fan_param_vector,
     param_vector,
     symbolic_constants,
 )
@@ -46,6 +54,7 @@ class Variant:
 
     links: Links = Links.DERIVED
     plate: Plate = Plate.DERIVED
+    fans: FanLayout | None = None
 
     @property
     def coords(self) -> Coords:
@@ -57,7 +66,18 @@ class Variant:
     @property
     def tag(self) -> str:
         """Short name used for compiled libraries."""
-        return f"{self.links.value}_{self.plate.value}"
+        base = f"{self.links.value}_{self.plate.value}"
+        return base if self.fans is None else f"{base}_{self.fans.tag}"
+
+    @property
+    def n_x(self) -> int:
+        """States: 7, plus the fan speeds of a lagged fan layout."""
+        return N_X + (0 if self.fans is None else self.fans.n_states)
+
+    @property
+    def n_u(self) -> int:
+        """Inputs: 3 heater powers, plus the fan duties."""
+        return N_U + (0 if self.fans is None else self.fans.count)
 
 
 @dataclass(frozen=True)
@@ -69,8 +89,8 @@ class _Symbolic:
 @cache
 def symbolic(variant: Variant, coords: Coords | None = None) -> _Symbolic:
     """The symbolic model of a variant with all constants symbolic (cached)."""
-    k, pvec = symbolic_constants()
-    e = build(k, coords or variant.coords, variant.links, variant.plate)
+    k, pvec = symbolic_constants(variant.fans)
+    e = build(k, coords or variant.coords, variant.links, variant.plate, variant.fans)
     return _Symbolic(e, pvec)
 
 
@@ -124,7 +144,7 @@ def period_function(variant: Variant, substeps: int) -> ca.Function:
     if substeps < 1:
         raise ValueError(f"substeps must be >= 1, got {substeps}")
     rk4 = _rk4_symbolic(variant)
-    X, U = ca.MX.sym("x", N_X), ca.MX.sym("u", N_U)
+    X, U = ca.MX.sym("x", rk4.size1_in(0)), ca.MX.sym("u", rk4.size1_in(1))
     P, H = ca.MX.sym("p", rk4.size1_in(2)), ca.MX.sym("h")
     xf = (rk4 if substeps == 1 else rk4.fold(substeps))(X, U, P, H)
     name = f"wrist_period_{variant.tag}_rk4x{substeps}"
@@ -201,9 +221,50 @@ class WristModel:
     def __init__(self, params: WristParams, links: Links | str = Links.DERIVED,
                  plate: Plate | str = Plate.DERIVED) -> None:
         self.params = params
-        self.variant = Variant(Links(links), Plate(plate))
+        self.variant = Variant(Links(links), Plate(plate), FanLayout.of(params))
+        #: the model constants (the Lagrangian's; what statics and identification use)
         self.p = np.asarray(param_vector(params), dtype=float)
+        #: the input ``p`` of this model's compiled dynamics: ``p``, then the fan constants
+        self.p_full = (self.p if self.variant.fans is None else np.concatenate(
+            [self.p, np.asarray(fan_param_vector(params), float)]))
         self._fn = _functions(self.variant)
+
+    # ------------------------------------------------------------------ sizes
+    @property
+    def n_x(self) -> int:
+        """Length of the state: 7, plus the fan speeds where the fans lag their duties."""
+        return self.variant.n_x
+
+    @property
+    def n_u(self) -> int:
+        """Length of the input: 3 heater powers, plus the fan duties."""
+        return self.variant.n_u
+
+    @property
+    def n_fans(self) -> int:
+        """Fan commands (0 without a ``[fan]`` section)."""
+        return 0 if self.variant.fans is None else self.variant.fans.count
+
+    def full_state(self, x: Any) -> np.ndarray:
+        """A state of length :attr:`n_x`: ``x`` as it is, or a 7-entry wrist state with the
+        fans at rest (speed 0)."""
+        x = np.asarray(x, dtype=float)
+        if x.shape[-1] == self.n_x:
+            return x
+        if x.shape[-1] == N_X:
+            pad = np.zeros(x.shape[:-1] + (self.n_x - N_X,))
+            return np.concatenate([x, pad], axis=-1)
+        raise ValueError(f"state must have {N_X} or {self.n_x} entries, got shape {x.shape}")
+
+    def full_input(self, u: Any) -> np.ndarray:
+        """An input of length :attr:`n_u`: ``u`` as it is, or 3 powers with the fans off."""
+        u = np.asarray(u, dtype=float)
+        if u.shape[-1] == self.n_u:
+            return u
+        if u.shape[-1] == N_U:
+            pad = np.zeros(u.shape[:-1] + (self.n_u - N_U,))
+            return np.concatenate([u, pad], axis=-1)
+        raise ValueError(f"input must have {N_U} or {self.n_u} entries, got shape {u.shape}")
 
     def __repr__(self) -> str:
         return (f"WristModel({self.params.name!r}, links={self.variant.links.value!r}, "
@@ -228,9 +289,9 @@ class WristModel:
         return xi
 
     def rest_state(self, theta: float = 0.0, phi: float = 0.0) -> np.ndarray:
-        """Polar state at rest at a pose, TCAs at ambient temperature."""
+        """Polar state at rest at a pose, TCAs at ambient temperature (fans stopped)."""
         T = self.params.environment.ambient_C
-        return np.array([theta, phi, 0.0, 0.0, T, T, T])
+        return self.full_state(np.array([theta, phi, 0.0, 0.0, T, T, T]))
 
     # ------------------------------------------------------------------ kinematics
     def lengths(self, theta: Any, phi: Any) -> np.ndarray:
@@ -251,7 +312,8 @@ class WristModel:
     # ------------------------------------------------------------------ dynamics
     def dynamics_internal(self, xi: Any, u: Any) -> np.ndarray:
         """``dx/dt`` in the integration coordinates."""
-        return np.asarray(self._fn[f"wrist_ode_{self.variant.tag}"](xi, u, self.p)).ravel()
+        return np.asarray(self._fn[f"wrist_ode_{self.variant.tag}"](
+            self.full_state(xi), self.full_input(u), self.p_full)).ravel()
 
     def dynamics(self, x: Any, u: Any) -> np.ndarray:
         """``dx/dt`` of the public polar state ``x`` under powers ``u`` (W).
@@ -259,7 +321,7 @@ class WristModel:
         For the derived model this is computed in tilt coordinates and converted; at
         ``theta = 0`` the direction's acceleration is undefined and returned as 0.
         """
-        x = np.asarray(x, dtype=float)
+        x = self.full_state(x)
         if self.coords is Coords.POLAR:
             return self.dynamics_internal(x, u)
         xt = polar_to_tilt_state(x)
@@ -273,7 +335,8 @@ class WristModel:
         return np.concatenate([[dth, dph, ddth, ddph], d[4:]])
 
     def _aux(self, xi: np.ndarray) -> list[np.ndarray]:
-        return [np.asarray(v) for v in self._fn[f"wrist_aux_{self.variant.tag}"](xi, self.p)]
+        return [np.asarray(v) for v in self._fn[f"wrist_aux_{self.variant.tag}"](
+            self.full_state(xi), self.p_full)]
 
     def mass_matrix(self, theta: float, phi: float) -> np.ndarray:
         """Inertia matrix M(theta, phi) in polar coordinates (SI, 2x2)."""

@@ -122,8 +122,8 @@ class IntervalIntegrator:
         if n not in self._grid_cache:
             if "one" not in self._grid_cache:
                 F = ca.integrator("F", "cvodes", self.model.dae, 0.0, self.dt, self._opts())
-                X, U = ca.MX.sym("x", 7), ca.MX.sym("u", 3)
-                P = ca.MX.sym("p", self.model.p.size)
+                X, U = ca.MX.sym("x", self.model.n_x), ca.MX.sym("u", self.model.n_u)
+                P = ca.MX.sym("p", self.model.p_full.size)
                 self._grid_cache["one"] = ca.Function("period", [X, U, P],
                                                       [F(x0=X, u=U, p=P)["xf"]])
             one = self._grid_cache["one"]
@@ -136,22 +136,23 @@ class IntervalIntegrator:
         Parameters
         ----------
         xi0
-            Initial state (model coordinates), shape (7,).
+            Initial state (model coordinates), shape (n_x,) (7 without fan speeds).
         U
-            Inputs (W), shape (n, 3); row k is held over period k.
+            Inputs, shape (n, n_u): powers (W), then the fan duties; row k is held over
+            period k.
 
         Returns
         -------
         ndarray
-            Shape (n, 7): the state at the end of each period.
+            Shape (n, n_x): the state at the end of each period.
         """
         U = np.atleast_2d(np.asarray(U, dtype=float))
-        n = U.shape[0]
+        n, nx = U.shape[0], self.model.n_x
         if n == 0:
-            return np.zeros((0, 7))
+            return np.zeros((0, nx))
         if self.method is Method.ADAPTIVE:
             try:
-                out = self._adaptive(n)(xi0, U.T, self.model.p)
+                out = self._adaptive(n)(xi0, U.T, self.model.p_full)
             except RuntimeError as exc:
                 msg = str(exc)
                 flag = next((w for w in msg.replace('"', " ").split() if w.startswith("CV_")),
@@ -163,8 +164,8 @@ class IntervalIntegrator:
                     "the printed ('paper') variant stalls near theta = 0") from None
         else:
             run = _rk4_run(self.model.rk4_period(self.substeps), n)
-            out = run(xi0, U.T, self.model.p, self.dt / self.substeps)
-        X = np.asarray(out, dtype=float).T.reshape(n, 7)
+            out = run(xi0, U.T, self.model.p_full, self.dt / self.substeps)
+        X = np.asarray(out, dtype=float).T.reshape(n, nx)
         if not np.all(np.isfinite(X)):
             bad = int(np.argmax(~np.all(np.isfinite(X), axis=1)))
             raise IntegrationError(f"integration produced NaN/inf in period {bad}")
@@ -195,11 +196,11 @@ class PeriodStepper:
 
     Attributes
     ----------
-    xi : ndarray (7,)
+    xi : ndarray (n_x,)
         The state in the model's coordinates (read only: set it with :meth:`reset`).
-    x : ndarray (7,)
-        The same state in polar coordinates ``[theta, phi, dtheta, dphi, T1, T2, T3]``
-        (read only).
+    x : ndarray (n_x,)
+        The same state in polar coordinates ``[theta, phi, dtheta, dphi, T1, T2, T3]``,
+        then the fan speeds where the model has them (read only).
     """
 
     def __init__(self, integrator: IntervalIntegrator) -> None:
@@ -207,14 +208,15 @@ class PeriodStepper:
         self._fast = integrator.method is Method.RK4
         self._polar = (_polar_of_tilt if integrator.model.coords is Coords.TILT
                        else _polar_of_polar)
-        self.x = np.zeros(7)
+        nx = integrator.model.n_x
+        self.x = np.zeros(nx)
         if not self._fast:
-            self.xi = np.zeros(7)
+            self.xi = np.zeros(nx)
         else:
             model = integrator.model
             self._fn = BufferedFunction(model.rk4_period(integrator.substeps))
             x_in, u_in, p_in, h_in = self._fn.inputs
-            p_in[:, 0] = model.p
+            p_in[:, 0] = model.p_full
             h_in[...] = integrator.dt / integrator.substeps
             # the state lives in the function's input buffer: no copy per call
             self.xi, self._u_in = x_in.reshape(-1), u_in.reshape(-1)
@@ -223,13 +225,13 @@ class PeriodStepper:
         self.reset(integrator.model.to_internal(integrator.model.rest_state()))
 
     def reset(self, xi: np.ndarray) -> None:
-        """Set the state (model coordinates, shape (7,))."""
-        xi = np.asarray(xi, dtype=float).reshape(7)
+        """Set the state (model coordinates, shape (n_x,))."""
+        xi = np.asarray(xi, dtype=float).reshape(self.x.size)
         self.xi[:] = xi
         self.x[:] = self._polar(self.xi.tolist())
 
     def advance(self, u: np.ndarray) -> None:
-        """Integrate one period under ``u`` (W) held constant.
+        """Integrate one period under ``u`` (W, then fan duties) held constant.
 
         Raises
         ------

@@ -11,8 +11,10 @@ says what it measured (docs/architecture.md, "The log schema"):
   several modules);
 * **estimated**: ``T1_est_C ...`` (the host guard's thermal model);
 * **commanded**: ``ref_theta_deg, ref_phi_deg``, ``P1_W ...`` (applied powers),
-  ``P1_req_W ...`` (requested by the controller), ``status_code``, ``solve_time_s``,
-  ``call_time_s``, then the plant's own columns (rig timing and link health).
+  ``P1_req_W ...`` (requested by the controller), then, only where the plant has fans,
+  ``fan1_duty ...`` (applied duties, 0..1) and ``fan1_req_duty ...`` (requested),
+  ``status_code``, ``solve_time_s``, ``call_time_s``, then the plant's own columns (rig
+  timing and link health).
 
 :func:`read_log` returns the true state where the log has it, else the measured pose
 with NaN temperatures and ``meta["pose_source"] = "measured"``: an estimate is never read
@@ -30,7 +32,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SimResult", "LogError", "COLUMNS", "read_log", "write_columns", "log_columns"]
+__all__ = ["SimResult", "LogError", "COLUMNS", "read_log", "write_columns", "log_columns",
+           "fan_columns"]
 
 #: Log columns and their factor from SI (rad, W, °C) to the file unit.
 COLUMNS: tuple[tuple[str, float], ...] = (
@@ -46,21 +49,35 @@ REQUIRED = ("t_s", "theta_deg", "phi_deg", "P1_W", "P2_W", "P3_W")
 
 
 def log_columns(n_modules: int = 1, n_channels: int = 3, true_state: bool = True,
-                extra: tuple[str, ...] = ()) -> tuple[str, ...]:
-    """Column names of a closed-loop log, in file order (see the module docstring)."""
+                extra: tuple[str, ...] = (), n_fans: int = 0) -> tuple[str, ...]:
+    """Column names of a closed-loop log, in file order (see the module docstring).
+
+    ``n_channels`` counts every input channel; the last ``n_fans`` of them are fan duties
+    (``fan1_duty ...``, ``fan1_req_duty ...``), the others heaters (``P1_W ...``).
+    """
+    n_heat = n_channels - n_fans
     cols = ["t_s"]
     if true_state:
         cols += ["theta_deg", "phi_deg", "dtheta_deg_s", "dphi_deg_s"]
-        cols += [f"T{i + 1}_C" for i in range(n_channels)]
+        cols += [f"T{i + 1}_C" for i in range(n_heat)]
     for m in range(n_modules):
         sfx = "" if n_modules == 1 else str(m + 1)
         cols += [f"meas_theta{sfx}_deg", f"meas_phi{sfx}_deg"]
     cols += ["ref_theta_deg", "ref_phi_deg"]
-    cols += [f"P{i + 1}_W" for i in range(n_channels)]
-    cols += [f"P{i + 1}_req_W" for i in range(n_channels)]
-    cols += [f"T{i + 1}_est_C" for i in range(n_channels)]
+    cols += [f"P{i + 1}_W" for i in range(n_heat)]
+    cols += [f"P{i + 1}_req_W" for i in range(n_heat)]
+    cols += fan_columns(n_fans)
+    cols += [f"T{i + 1}_est_C" for i in range(n_heat)]
     cols += ["status_code", "solve_time_s", "call_time_s"]
     return tuple(cols) + tuple(extra)
+
+
+def fan_columns(n_fans: int, requested: bool = True) -> list[str]:
+    """Fan duty columns of a log: applied ``fan1_duty ...``, then ``fan1_req_duty ...``."""
+    cols = [f"fan{j + 1}_duty" for j in range(n_fans)]
+    if requested:
+        cols += [f"fan{j + 1}_req_duty" for j in range(n_fans)]
+    return cols
 
 
 class LogError(ValueError):
@@ -81,12 +98,18 @@ class SimResult:
         Powers (W) applied from ``t[k]`` on.
     meta : dict
         Free-form description (parameter set, integrator, ...).
+    fan_duty : ndarray (n, n_fans) or None
+        Fan duties (0..1) applied from ``t[k]`` on; None without fans.
+    fan_speed : ndarray (n, n_fans) or None
+        True fan speeds (fraction of full); None without fans or where not known.
     """
 
     t: np.ndarray
     x: np.ndarray
     u: np.ndarray
     meta: dict[str, Any] = field(default_factory=dict)
+    fan_duty: np.ndarray | None = None
+    fan_speed: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.t = np.asarray(self.t, dtype=float)
@@ -95,6 +118,14 @@ class SimResult:
         n = self.t.shape[0]
         if self.x.shape != (n, 7) or self.u.shape != (n, 3):
             raise ValueError(f"inconsistent shapes t{self.t.shape} x{self.x.shape} u{self.u.shape}")
+        for name in ("fan_duty", "fan_speed"):
+            v = getattr(self, name)
+            if v is not None:
+                v = np.asarray(v, dtype=float)
+                v = v.reshape(n, -1) if v.ndim == 1 else v
+                if v.shape[0] != n:
+                    raise ValueError(f"inconsistent shapes t{self.t.shape} {name}{v.shape}")
+                setattr(self, name, v)
 
     @property
     def theta(self) -> np.ndarray:
@@ -112,9 +143,16 @@ class SimResult:
         return self.x[:, 4:7]
 
     def columns(self) -> dict[str, np.ndarray]:
-        """The log columns in file units."""
+        """The log columns in file units (``fan1_duty ...``, ``fan1_speed ...`` with fans)."""
         data = np.column_stack([self.t, self.x, self.u])
-        return {name: data[:, i] * f for i, (name, f) in enumerate(COLUMNS)}
+        cols = {name: data[:, i] * f for i, (name, f) in enumerate(COLUMNS)}
+        if self.fan_duty is not None:
+            for j, name in enumerate(fan_columns(self.fan_duty.shape[1], requested=False)):
+                cols[name] = self.fan_duty[:, j]
+        if self.fan_speed is not None:
+            for j in range(self.fan_speed.shape[1]):
+                cols[f"fan{j + 1}_speed"] = self.fan_speed[:, j]
+        return cols
 
     def to_csv(self, path: str | Path) -> Path:
         """Write the log as CSV (atomically: a temporary file renamed into place)."""
@@ -190,7 +228,19 @@ def _from_columns(cols: Mapping[str, np.ndarray], source: str) -> SimResult:
                        f"(t = {t[row - 1]:g} s then {t[row]:g} s)")
     x = np.column_stack([full[c] for c, _ in COLUMNS[1:8]])
     u = np.column_stack([full[c] for c, _ in COLUMNS[8:]])
-    return SimResult(t, x, u, {"source": source, "pose_source": pose_source})
+    fans = []
+    while f"fan{len(fans) + 1}_duty" in cols:
+        fans.append(np.asarray(cols[f"fan{len(fans) + 1}_duty"], dtype=float))
+    duty = np.column_stack(fans) if fans else None
+    if duty is not None and not np.all(np.isfinite(duty) & (duty >= 0) & (duty <= 1)):
+        row, col = np.argwhere(~(np.isfinite(duty) & (duty >= 0) & (duty <= 1)))[0]
+        raise LogError(f"{source}: fan{col + 1}_duty at data row {row + 1} is "
+                       f"{float(duty[row, col]):g}, not a duty in [0, 1]")
+    speeds = []
+    while f"fan{len(speeds) + 1}_speed" in cols:
+        speeds.append(np.asarray(cols[f"fan{len(speeds) + 1}_speed"], dtype=float))
+    return SimResult(t, x, u, {"source": source, "pose_source": pose_source}, duty,
+                     np.column_stack(speeds) if speeds else None)
 
 
 def read_log(path: str | Path) -> SimResult:

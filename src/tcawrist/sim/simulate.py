@@ -17,22 +17,40 @@ __all__ = ["simulate", "sample_inputs"]
 Inputs = Callable[[float], Any] | np.ndarray
 
 
-def sample_inputs(inputs: Inputs, n: int, dt: float) -> np.ndarray:
-    """Inputs (W) for ``n`` periods as an (n, 3) array, from a callable or an array."""
+def sample_inputs(inputs: Inputs, n: int, dt: float, n_fans: int = 0) -> np.ndarray:
+    """Inputs for ``n`` periods as an (n, 3 + n_fans) array, from a callable or an array.
+
+    The first three columns are powers (W); with ``n_fans`` the fan duties (0..1) follow.
+    Without fan columns (3 values per period) the fans stay off.
+    """
+    width = 3 + n_fans
+    shape = f"(n, 3) or (n, {width})" if n_fans else "(n, 3)"
     if callable(inputs):
-        U = np.array([np.asarray(inputs(k * dt), dtype=float).reshape(3) for k in range(n)])
+        rows = []
+        for k in range(n):
+            r = np.asarray(inputs(k * dt), dtype=float).ravel()
+            if r.size not in (3, width):
+                fans = f" (then {n_fans} fan duties)" if n_fans else ""
+                raise ValueError(f"inputs(t) must return 3 powers{fans}, got {r.size} values "
+                                 f"at t = {k * dt:g} s")
+            rows.append(r if r.size == width else np.concatenate([r, np.zeros(n_fans)]))
+        U = np.array(rows).reshape(n, width)
     else:
         U = np.asarray(inputs, dtype=float)
-        if U.ndim != 2 or U.shape[1] != 3:
-            raise ValueError(f"inputs must be a callable t -> u or an (n, 3) array, "
+        if U.ndim != 2 or U.shape[1] not in (3, width):
+            raise ValueError(f"inputs must be a callable t -> u or an {shape} array, "
                              f"got shape {U.shape}")
         if U.shape[0] < n:
             raise ValueError(f"inputs has {U.shape[0]} rows, the run needs {n} (one per period)")
         U = U[:n]
+        if U.shape[1] != width:
+            U = np.column_stack([U, np.zeros((n, n_fans))])
     if not np.all(np.isfinite(U)):
         raise ValueError("inputs contain NaN or inf")
-    if np.any(U < 0):
+    if np.any(U[:, :3] < 0):
         raise ValueError("inputs must be powers >= 0 W (a TCA can only be heated)")
+    if n_fans and np.any((U[:, 3:] < 0) | (U[:, 3:] > 1)):
+        raise ValueError("fan duties must be in [0, 1]")
     return U
 
 
@@ -53,7 +71,8 @@ def simulate(model_or_plant: WristModel | SimulatedPlant, inputs: Inputs, durati
         ``method`` says otherwise) or a :class:`SimulatedPlant` (its integrator is used).
     inputs
         A callable ``t -> [P1, P2, P3]`` (W), sampled at the start of each period, or an
-        ``(n, 3)`` array with one row per period.
+        ``(n, 3)`` array with one row per period. A model with fans also takes the fan
+        duties after the powers (``(n, 3 + n_fans)``); without them the fans stay off.
     duration
         Simulated time (s); rounded to whole periods.
     x0
@@ -68,7 +87,8 @@ def simulate(model_or_plant: WristModel | SimulatedPlant, inputs: Inputs, durati
     Returns
     -------
     SimResult
-        ``n + 1`` samples at ``t = 0, dt, ..., n dt`` (the last row repeats the last input).
+        ``n + 1`` samples at ``t = 0, dt, ..., n dt`` (the last row repeats the last input);
+        with fans, ``fan_duty`` and ``fan_speed`` too.
     """
     if isinstance(model_or_plant, SimulatedPlant):
         model, integ = model_or_plant.model, model_or_plant.integrator
@@ -83,8 +103,9 @@ def simulate(model_or_plant: WristModel | SimulatedPlant, inputs: Inputs, durati
     if not duration > 0:
         raise ValueError(f"duration must be > 0 s, got {duration}")
     n = int(round(duration / dt))
-    U = sample_inputs(inputs, n, dt)
-    x0 = model.rest_state() if x0 is None else np.asarray(x0, dtype=float)
+    nf = model.n_fans
+    U = sample_inputs(inputs, n, dt, nf)
+    x0 = model.rest_state() if x0 is None else model.full_state(np.asarray(x0, dtype=float))
     xi = model.to_internal(x0)
     chunk = 250
     out = [xi[None, :]]
@@ -99,4 +120,8 @@ def simulate(model_or_plant: WristModel | SimulatedPlant, inputs: Inputs, durati
     Uall = np.vstack([U, U[-1:]])
     meta = {"params": model.params.name, "model": repr(model), "method": integ.method.value,
             "dt_s": dt}
-    return SimResult(t, X, Uall, meta)
+    if not nf:
+        return SimResult(t, X, Uall, meta)
+    duty = np.clip(Uall[:, 3:], 0.0, 1.0)
+    speed = X[:, 7:] if X.shape[1] > 7 else duty
+    return SimResult(t, X[:, :7], Uall[:, :3], meta, duty, speed)
