@@ -14,7 +14,12 @@ Rules applied here and nowhere else:
   ``tcas_per_side`` says otherwise;
 * **airflow** acts on the plant only (``wind_factor``): the controller is not told;
 * **lead-in** — the run first holds the reference's initial pose for ``lead_in_s`` and the
-  metrics cover the trajectory only (:class:`LeadIn`).
+  metrics cover the trajectory only (:class:`LeadIn`);
+* **fans** — a parameter set with a ``[fan]`` section gives a plant with fan channels
+  (docs/fans.md); its twin adds the twin's fan spread and airflow coupling
+  (:func:`~tcawrist.params.twin_fan`), the guard is a
+  :class:`~tcawrist.control.fan_guard.FanGuard`, and a controller that does not drive
+  fans runs with them off (the passive baseline on the same plant).
 """
 
 from __future__ import annotations
@@ -50,6 +55,14 @@ class ControllerKind(StrEnum):
     NMPC_EKF = "nmpc-ekf"  #: NMPC with the temperature EKF (conductance scale, pose offset)
     #: NMPC whose EKF also learns the thermal mass and predicts with what it learned
     NMPC_ADAPTIVE = "nmpc-adaptive"
+    #: the paper's PID with the fan policy (fan on while the length error says "cool")
+    PID_PAPER_FANS = "pid-paper-fans"
+    PID_TUNED_FANS = "pid-tuned-fans"  #: the tuned PID with the same fan policy
+
+    @property
+    def drives_fans(self) -> bool:
+        """Whether this controller commands fans (its name ends in ``-fans``)."""
+        return self.value.endswith("-fans")
 
     @classmethod
     def parse(cls, text: str) -> ControllerKind:
@@ -82,10 +95,12 @@ class Start(StrEnum):
 
 
 def twin_of(p: WristParams) -> WristParams:
-    """The digital-twin plant of a parameter set: the same set plus the `twin` effects."""
+    """The digital-twin plant of a parameter set: the same set plus the `twin` effects
+    (and, with fans, the twin's fan spread and coupling: :func:`~tcawrist.params.twin_fan`)."""
     from tcawrist import params as tp
 
-    return dataclasses.replace(p, name=f"{p.name}+twin", twin=tp.load("twin").twin)
+    fan = None if p.fan is None else tp.twin_fan(p.fan)
+    return dataclasses.replace(p, name=f"{p.name}+twin", twin=tp.load("twin").twin, fan=fan)
 
 
 def make_controller(kind: ControllerKind | str, model_params: WristParams,
@@ -93,17 +108,37 @@ def make_controller(kind: ControllerKind | str, model_params: WristParams,
     """The one controller factory: a controller of ``kind`` on the model of a parameter set.
 
     With ``guard_model_error`` > 0 an NMPC plans below the temperature the guard then
-    allows (``NmpcConfig.guard_conductance_scale``).
+    allows (``NmpcConfig.guard_conductance_scale``). On a parameter set with fans, a kind that
+    does not drive fans runs with them off (:class:`~tcawrist.control.fan_policy.HeatersOnly`);
+    a kind that drives fans needs a ``[fan]`` section.
     """
+    kind = ControllerKind.parse(kind) if not isinstance(kind, ControllerKind) else kind
+    n_fans = 0 if model_params.fan is None else model_params.fan.count
+    if kind.drives_fans and not n_fans:
+        raise ValueError(f"controller '{kind.value}' drives fans: the parameter set "
+                         f"'{model_params.name}' needs a [fan] section (docs/fans.md)")
+    if n_fans and not kind.drives_fans:
+        from tcawrist.control.fan_policy import HeatersOnly
+
+        return HeatersOnly(_make(kind, model_params, dt, guard_model_error), n_fans)
+    return _make(kind, model_params, dt, guard_model_error)
+
+
+def _make(kind: ControllerKind, model_params: WristParams, dt: float,
+          guard_model_error: float) -> Any:
     from tcawrist.model import WristModel
 
-    kind = ControllerKind.parse(kind) if not isinstance(kind, ControllerKind) else kind
     model = WristModel(model_params)
     if kind.family == "pid":
         from tcawrist.control.pid import PidController, PidGains
 
-        gains = PidGains.tuned() if kind is ControllerKind.PID_TUNED else PidGains()
-        return PidController(model, gains, dt=dt)
+        tuned = kind in (ControllerKind.PID_TUNED, ControllerKind.PID_TUNED_FANS)
+        pid = PidController(model, PidGains.tuned() if tuned else PidGains(), dt=dt)
+        if kind.drives_fans:
+            from tcawrist.control.fan_policy import FanPid
+
+            return FanPid(pid, model.n_fans)
+        return pid
     from tcawrist.control.nmpc import NmpcController
     from tcawrist.control.nmpc_config import EstimatorKind, NmpcConfig
 
@@ -219,6 +254,16 @@ class Scenario:
                              f"{self.guard_model_error}")
         if self.method not in ("rk4", "adaptive"):
             raise ValueError(f"Scenario.method must be rk4 or adaptive, got {self.method!r}")
+        fm = None if self.model.fan is None else self.model.fan.count
+        if self.plant is not None and fm != (None if self.plant.fan is None
+                                             else self.plant.fan.count):
+            raise ValueError(f"Scenario: model '{self.model.name}' and plant "
+                             f"'{self.plant.name}' must have the same fans ([fan] placement), "
+                             f"got {fm or 'none'} and "
+                             f"{self.plant.fan.count if self.plant.fan else 'none'}")
+        if self.controller.drives_fans and fm is None:
+            raise ValueError(f"Scenario: controller '{self.controller.value}' drives fans; "
+                             f"model '{self.model.name}' has no [fan] section")
 
     # ------------------------------------------------------------------ derived
     def with_options(self, **changes: Any) -> Scenario:
@@ -286,8 +331,14 @@ class Scenario:
 
         t0 = time.perf_counter()
         ctrl, plant, ref, x0 = self.build()
-        guard = ThermalGuard.for_model_error(self.model_params(), self.dt_s,
-                                             self.guard_model_error)
+        if self.model.fan is not None:
+            from tcawrist.control.fan_guard import FanGuard
+
+            guard: Any = FanGuard.for_model_error(self.model_params(), self.dt_s,
+                                                  self.guard_model_error)
+        else:
+            guard = ThermalGuard.for_model_error(self.model_params(), self.dt_s,
+                                                 self.guard_model_error)
         res = run_closed_loop(ctrl, plant, ref, self.run_duration_s, x0=x0, guard=guard,
                               observers=observers, on_progress=on_progress,
                               meta=self.describe())
@@ -300,7 +351,11 @@ class Scenario:
                "nmpc-paper": "open-loop thermal model (the paper's)",
                "nmpc-ekf": "EKF of temperatures, conductance scale and pose offset",
                "nmpc-adaptive": "adaptive EKF: temperatures, conductance and thermal-mass "
-                                "scales, pose offset; the prediction model follows them"}
+                                "scales, pose offset; the prediction model follows them",
+               "pid-paper-fans": "none (PID on measured lengths, the paper's gains; fan of a "
+                                 "TCA on while its length error says cool)",
+               "pid-tuned-fans": "none (PID on measured lengths, tuned gains; fan of a TCA on "
+                                 "while its length error says cool)"}
         return {"controller": self.controller.value,
                 "estimator": est[self.controller.value],
                 "model_params": self.model.name,
@@ -311,6 +366,8 @@ class Scenario:
                 "load_kg": self.load_kg, "tcas_per_side": self.count_per_side,
                 "wind_factor": self.wind_factor, "imu_noise_deg": self.imu.noise_deg,
                 "guard_model_error": self.guard_model_error,
+                "fans": (self.model.fan.placement.value if self.model.fan is not None
+                         else "none"),
                 "metrics_from_s": self.lead_in_s, "seed": self.seed}
 
 
@@ -331,8 +388,10 @@ class ScenarioResult:
         """Flat, JSON-ready metrics of the run (degrees, °C, s)."""
         r = self.result
         m = self.metrics.to_dict(degrees=True)
-        T_true = r.x[:, 4:4 + r.u.shape[1]]
-        t_max = self.scenario.plant_params().supply.max_temperature_C
+        plant = self.scenario.plant_params()
+        n_fans = int(getattr(r, "n_fans", 0))
+        T_true = r.x[:, 4:4 + r.u.shape[1] - n_fans]
+        t_max = plant.supply.max_temperature_C
         periods = r.solve_time_s[:-1] if len(r.t) > 1 else r.solve_time_s
         out: dict[str, float | int | str] = dict(m)
         out.update({
@@ -346,4 +405,23 @@ class ScenarioResult:
             "wall_s": float(self.wall_s),
             "stop_reason": r.stop_reason,
         })
+        if n_fans:
+            out.update(self.energy())
+        return out
+
+    def energy(self, t_from: float | None = None) -> dict[str, float]:
+        """Heater and fan electrical energy (J) from ``t_from`` (default: the end of the
+        lead-in) to the end, and the mean fan duty over it."""
+        r = self.result
+        t0 = self.scenario.lead_in_s if t_from is None else float(t_from)
+        keep = (r.t[:-1] >= t0 - 1e-9)
+        dt = float(r.t[1] - r.t[0]) if len(r.t) > 1 else 0.0
+        n_fans = int(getattr(r, "n_fans", 0))
+        heat = r.u[:-1, :r.u.shape[1] - n_fans][keep]
+        out = {"heater_energy_J": float(np.sum(heat) * dt)}
+        fan = self.scenario.plant_params().fan
+        if n_fans and fan is not None:
+            duty = r.u[:-1, r.u.shape[1] - n_fans:][keep]
+            out["fan_energy_J"] = float(np.sum(fan.power_W * duty ** 3) * dt)
+            out["mean_fan_duty"] = float(np.mean(duty)) if duty.size else 0.0
         return out
