@@ -210,3 +210,41 @@ def test_the_report_formatter_is_pure_markdown() -> None:
     text = format_arm_report(ArmReport((row, row), "arm3", 20.0, False))
     assert "**Plant: twin**" in text and text.count("| square | nmpc | 0.27 |") == 2
     assert "0.06, 0.08, 0.09" in text
+
+
+# --------------------------------------------------------------------------- IK vs heating
+def _corner_pose(arm3: ArmModel) -> tuple[np.ndarray, object]:
+    from tcawrist.control.arm_references import holding_pose
+
+    ref = make_arm_reference("square", arm3.params)
+    xy = ref.path.vertices()[1]  # the first corner, 56.6 mm from the axis
+    th, ph = ref.ik.solve(xy)
+    tx, ty = kin.tilt_from_pose(th, ph)
+    return xy, holding_pose(arm3, np.stack([tx, ty], axis=-1).ravel(), xy)
+
+
+def test_equal_bends_are_within_a_kelvin_of_the_least_hottest_pose(arm3: ArmModel) -> None:
+    from tcawrist.control.arm_references import least_heating_pose
+
+    xy, equal = _corner_pose(arm3)
+    assert equal.tip_error_m < 1e-12 and len(set(equal.theta_deg)) == 1
+    best = least_heating_pose(arm3, xy, "hottest")
+    assert best.converged and best.tip_error_m < 1e-6
+    assert best.hottest_C <= equal.hottest_C + 1e-6
+    assert equal.hottest_C - best.hottest_C < 1.0  # equal bends: near the coolest choice
+    assert np.ptp(best.theta_deg) < 2.0  # and near-equal bends are that choice
+    with pytest.raises(ValueError, match="objective"):
+        least_heating_pose(arm3, xy, "cheapest")
+
+
+@pytest.mark.slow
+def test_least_power_bends_the_mount_module_and_heats_it(arm3: ArmModel) -> None:
+    from tcawrist.control.arm_references import least_heating_pose
+
+    xy, equal = _corner_pose(arm3)
+    cheap = least_heating_pose(arm3, xy, "power")
+    assert cheap.tip_error_m < 1e-4
+    assert cheap.power_W < 0.95 * equal.power_W
+    th = cheap.theta_deg
+    assert th[0] > th[1] > th[2] and th[0] > 1.3 * equal.theta_deg[0]
+    assert cheap.hottest_C > equal.hottest_C + 10.0

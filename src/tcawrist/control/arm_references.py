@@ -23,10 +23,17 @@ monotone up to ``N theta`` of about 180°. ``phi`` is the direction of the point
 the bend, and with it the heat, over the modules (in ``arm3`` the 3/2/1 TCA counts balance
 the holding heat at equal bends, docs/arm.md) and keep every module far from its reach
 limit; they are also what a per-module controller can follow, since each module's reference
-does not depend on the others' states. The alternative, least heating through
-:meth:`~tcawrist.model.arm.ArmModel.holding_temperatures`, would push the bend into the
-tip module, which has a single TCA per side. The NMPC tracks the tip itself and uses these
-poses only as a weak regulariser of the redundant directions.
+does not depend on the others' states. The NMPC tracks the tip itself and uses these poses
+only as a weak regulariser of the redundant directions.
+
+**Equal bends are not least heating, and why not.** :func:`least_heating_pose` solves the
+alternatives on the coupled statics (:meth:`~tcawrist.model.arm.ArmModel.
+holding_temperatures`) for comparison. The least total holding *power* puts the bend at the
+mount (module 1 carries everything below it, and a bend there moves the tip most): on
+``arm3``'s square about 10 % less power than equal bends, but module 1 bent 13-14° against
+0.4° at the tip and its TCAs 15-30 K hotter. The least *hottest* TCA (min-max temperature)
+is within 0.5 K of equal bends, with bends within about 1° of equal. Equal bends are kept:
+within 0.5 K of the coolest choice, and a reference each module can follow alone.
 
 **Reach.** :func:`reach_check` samples a reference and checks, at every sample, that the
 module poses exist (``theta`` within the IK's range) and that their least holding
@@ -54,6 +61,9 @@ __all__ = [
     "JointReference",
     "ReachReport",
     "reach_check",
+    "HoldingPose",
+    "holding_pose",
+    "least_heating_pose",
     "ARM_TRAJECTORIES",
     "make_arm_reference",
     "arm_reference_cases",
@@ -376,6 +386,104 @@ def reach_check(model: Any, reference: Any, samples: int = 120,
                     f"T_max - {margin_K:g} K = {limit:.1f} °C: out of reach")
     return ReachReport(not msgs, float(worst[k]), limit, float(t[k]),
                        float(np.degrees(np.max(th))), tuple(msgs))
+
+
+@dataclass(frozen=True)
+class HoldingPose:
+    """A static pose of the arm and the least heating that holds it.
+
+    Attributes
+    ----------
+    q
+        Tilt coordinates ``[tx_1, ty_1, ...]``.
+    theta_deg, phi_deg
+        Module poses (°), base to tip.
+    power_W
+        Steady holding power of all channels (W): ``sum n lambda (T - T_amb)``.
+    hottest_C
+        Hottest TCA's holding temperature (°C).
+    tip_error_m
+        Distance of the tip's top view from the asked point (m).
+    converged
+        The optimiser reported success (:func:`least_heating_pose`; True for a given pose).
+    """
+
+    q: np.ndarray
+    theta_deg: tuple[float, ...]
+    phi_deg: tuple[float, ...]
+    power_W: float
+    hottest_C: float
+    tip_error_m: float = 0.0
+    converged: bool = True
+
+
+def holding_pose(model: Any, q: Any, xy: Any = None, converged: bool = True) -> HoldingPose:
+    """The :class:`HoldingPose` of tilt coordinates ``q`` (``xy``: the tip point asked)."""
+    from tcawrist.control.arm_safety import arm_thermal_step
+    from tcawrist.model import kinematics as kin
+
+    q = np.asarray(q, float).ravel()
+    T = model.holding_temperatures(q)
+    lam = arm_thermal_step(model.params, 0.1).lam
+    th, ph = kin.pose_from_tilt(q[0::2], q[1::2])
+    err = 0.0 if xy is None else float(np.hypot(*(model.tip_position(q)[:2] - xy)))
+    return HoldingPose(q, tuple(np.degrees(th).tolist()), tuple(np.degrees(ph).tolist()),
+                       float(lam @ (T - model.ambient_C)), float(np.max(T)), err, converged)
+
+
+def least_heating_pose(model: Any, xy: Any, objective: str = "power",
+                       q0: Any = None) -> HoldingPose:
+    """The module poses that put the tip on a top-view point with the least heating.
+
+    For comparison with :class:`EqualBendIk` (see the module docstring); no controller
+    uses it. SLSQP on the coupled statics, from the equal-bend pose.
+
+    Parameters
+    ----------
+    model
+        :class:`~tcawrist.model.arm.ArmModel`.
+    xy
+        Tip point in the top view (m).
+    objective
+        ``"power"``: least total steady holding power; ``"hottest"``: least temperature
+        of the hottest TCA (min-max, as an epigraph).
+    q0
+        Start (tilt coordinates); default the equal-bend pose.
+    """
+    from scipy.optimize import minimize
+
+    from tcawrist.control.arm_safety import arm_thermal_step
+    from tcawrist.model import kinematics as kin
+
+    xy = np.asarray(xy, float).reshape(2)
+    if q0 is None:
+        th, ph = EqualBendIk.of(model.params).solve(xy)
+        tx, ty = kin.tilt_from_pose(th, ph)
+        q0 = np.stack([tx, ty], axis=-1).ravel()
+    q0 = np.asarray(q0, float).ravel()
+    lam = arm_thermal_step(model.params, 0.1).lam
+    amb = model.ambient_C
+
+    def tip(q: np.ndarray) -> np.ndarray:
+        return (model.tip_position(q)[:2] - xy) * 1e3  # mm: a well-scaled constraint
+
+    if objective == "power":
+        r = minimize(lambda q: float(lam @ (model.holding_temperatures(q) - amb)), q0,
+                     constraints=[{"type": "eq", "fun": tip}], method="SLSQP",
+                     options={"ftol": 1e-9, "maxiter": 200})
+        q = r.x
+    elif objective == "hottest":
+        x0 = np.append(q0, float(np.max(model.holding_temperatures(q0))))
+        r = minimize(lambda x: x[-1], x0, method="SLSQP",
+                     constraints=[{"type": "eq", "fun": lambda x: tip(x[:-1])},
+                                  {"type": "ineq", "fun": lambda x: x[-1]
+                                   - model.holding_temperatures(x[:-1])}],
+                     options={"ftol": 1e-9, "maxiter": 200})
+        q = r.x[:-1]
+    else:
+        raise ValueError(f"least_heating_pose: objective must be 'power' or 'hottest', got "
+                         f"{objective!r}")
+    return holding_pose(model, q, xy, bool(r.success))
 
 
 #: Named arm references: the paper's two (Sec. VI) and faster / larger ones.

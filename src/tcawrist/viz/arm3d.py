@@ -6,6 +6,11 @@ three TCAs as straight lines between their anchors at radius ``r`` (90°, 210°,
 base and end plates (thicker for more TCAs per side). Frames come from the one model
 (:meth:`ArmModel.plate_frames <tcawrist.model.arm.ArmModel.plate_frames>`). Figures use
 ``Figure`` + ``FigureCanvasAgg`` only.
+
+**The world frame.** The model works in the arm's base frame, z along the straight arm.
+The drawing is in a world frame with z up (:func:`world_rotation`): the base frame itself
+for an upright arm; for a hanging arm the base frame turned half a turn about its x axis,
+so that the arm hangs from its mount (world z = -base z, world y = -base y, x unchanged).
 """
 
 from __future__ import annotations
@@ -24,7 +29,8 @@ from tcawrist.viz.wrist3d import fit_view, new_figure_3d
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-__all__ = ["arm_points", "draw_arm", "arm_pose_figure", "render_arm_pose", "animate_arm"]
+__all__ = ["world_rotation", "arm_points", "draw_arm", "arm_pose_figure", "render_arm_pose",
+           "animate_arm"]
 
 _TCA_COLORS = ("tab:red", "tab:green", "tab:blue")
 
@@ -35,16 +41,32 @@ def _tilts(poses: np.ndarray) -> np.ndarray:
     return np.stack([tx, ty], axis=-1).ravel()
 
 
-def arm_points(model: Any, poses: np.ndarray) -> dict[str, np.ndarray]:
+def world_rotation(params: Any) -> np.ndarray:
+    """Rotation (3 x 3) from an arm's base frame to the drawing's world frame (z up).
+
+    The identity for an upright arm; for a hanging arm (its base z points down, along
+    gravity) a half turn about x, ``diag(1, -1, -1)``.
+    """
+    from tcawrist.arm_params import Mounting
+
+    if Mounting(params.mounting) is Mounting.HANGING:
+        return np.diag([1.0, -1.0, -1.0])
+    return np.eye(3)
+
+
+def arm_points(model: Any, poses: np.ndarray, world: bool = True) -> dict[str, np.ndarray]:
     """Geometry (m) of the arm at module poses ``(N, 2)`` (``theta, phi`` rad, relative).
 
     Returns ``centres`` (N+1, 3: the mount, then every end plate), ``frames`` (N+1, 3, 3),
-    ``anchors_base`` / ``anchors_end`` (N, 3, 3: module, TCA, xyz) and ``radius`` (N,).
+    ``anchors_base`` / ``anchors_end`` (N, 3, 3: module, TCA, xyz) and ``radius`` (N,), in
+    the world frame with z up (:func:`world_rotation`), or with ``world=False`` in the
+    arm's base frame.
     """
     R, P = model.plate_frames(_tilts(poses))
     n = model.n
-    frames = np.concatenate([np.eye(3)[None], R], axis=0)
-    centres = np.concatenate([np.zeros((1, 3)), P], axis=0)
+    W = world_rotation(model.params) if world else np.eye(3)
+    frames = W @ np.concatenate([np.eye(3)[None], R], axis=0)
+    centres = np.concatenate([np.zeros((1, 3)), P], axis=0) @ W.T
     radius = np.array([m.wrist.geometry.plate_radius_m for m in model.params.modules])
     ring = np.stack([np.cos(TCA_ANGLES_RAD), np.sin(TCA_ANGLES_RAD), np.zeros(3)], axis=-1)
     base = np.empty((n, 3, 3))
@@ -114,6 +136,14 @@ def _title(model: Any, poses: np.ndarray) -> str:
     return "  ".join(f"{i + 1}: θ {a:.1f}°, φ {b % 360:.0f}°" for i, (a, b) in enumerate(p))
 
 
+def _mounting(model: Any) -> str:
+    from tcawrist.arm_params import Mounting
+
+    if Mounting(model.params.mounting) is Mounting.HANGING:
+        return "hanging from its mount; world y = -base y"
+    return "upright"
+
+
 def arm_pose_figure(model: Any, poses: np.ndarray, *, elev: float = 20.0,
                     azim: float = -30.0) -> Figure:
     """A figure of the arm at module poses ``(N, 2)`` (rad)."""
@@ -122,7 +152,7 @@ def arm_pose_figure(model: Any, poses: np.ndarray, *, elev: float = 20.0,
     _ArmArtists(ax, model, g)
     fit_view(ax, _all_points(g))
     ax.view_init(elev=elev, azim=azim)
-    ax.set_title(f"{model.params.name} ({model.params.mounting.value})\n{_title(model, poses)}",
+    ax.set_title(f"{model.params.name} ({_mounting(model)})\n{_title(model, poses)}",
                  fontsize=8)
     ax.legend(loc="upper left", fontsize=7)
     return fig
