@@ -10,6 +10,11 @@
  * (simavr delivers queued bytes at the configured baud rate; the harness only
  * follows the UART's XON/XOFF fifo flow control.)
  *   probe <ms>         print "probe <ms> <OCR of channels 0..11>"
+ *   timers <ms>        print "timers <ms> <ICR4 ICR3 ICR5 ICR1> <TCCR4B TCCR3B TCCR5B TCCR1B>"
+ *                      (the timers of channel groups 0-2, 3-5, 6-8, 9-11)
+ *   ext   <ms> <port> <bit> <level>     drive an input pin (e.g. "ext 100 K 0 1")
+ *   square <ms> <port> <bit> <hz> <end_ms>  a square wave of <hz> on an input pin from
+ *                      <ms> to <end_ms> (a fan's tachometer: 2 pulses per revolution)
  *   poke  <ms> <addr> <value>   write a data-space register as the CPU would (fault
  *                      injection, e.g. "poke 900 0x45 0" stops Timer0)
  *   end   <ms>         stop the simulation
@@ -31,6 +36,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include <avr_ioport.h>
 #include <avr_uart.h>
 #include <sim_avr.h>
 #include <sim_elf.h>
@@ -40,7 +46,7 @@
 #define MAX_EVENTS 4096
 
 typedef struct {
-    char kind; /* 's' send, 'i' imu, 'p' probe, 'e' end */
+    char kind; /* 's' send, 'i' imu, 'p' probe, 'e' end, 't' timers, 'x' ext, 'q' square */
     uint64_t cycle;
     uint32_t ms;
     uint8_t *data;
@@ -56,6 +62,16 @@ typedef struct {
 
 static event_t events[MAX_EVENTS];
 static int n_events;
+
+/* square waves on input pins */
+typedef struct {
+    char port;
+    uint8_t bit, level;
+    uint64_t next, half, end;
+} square_t;
+#define MAX_SQUARES 8
+static square_t squares[MAX_SQUARES];
+static int n_squares;
 static uint8_t rxbuf[4096];
 static size_t rxlen;
 static avr_t *avr;
@@ -222,6 +238,30 @@ static int parse_script(const char *path)
         e->kind = kind[0];
         e->ms = ms;
         e->cycle = (uint64_t)ms * (F_CPU / 1000UL);
+        if (strcmp(kind, "ext") == 0 || strcmp(kind, "square") == 0) {
+            char port;
+            unsigned bit, v, end = 0;
+            int got = sscanf(line, "%15s %u %c %u %u %u", kind, &ms, &port, &bit, &v, &end);
+            if (got < 5 || bit > 7 || (kind[0] == 's' && got != 6))
+                return -1;
+            e->kind = kind[0] == 'e' ? 'x' : 'q';
+            e->n = 6;
+            e->data = malloc(8);
+            e->data[0] = (uint8_t)port;
+            e->data[1] = (uint8_t)bit;
+            memcpy(e->data + 2, &v, 4); /* level, or frequency in Hz */
+            if (e->kind == 'q') {
+                e->data = realloc(e->data, 12);
+                memcpy(e->data + 6, &end, 4);
+            }
+            continue;
+        }
+        if (strcmp(kind, "timers") == 0) {
+            e->kind = 't';
+            e->n = 0;
+            e->data = NULL;
+            continue;
+        }
         if (strcmp(kind, "poke") == 0) { /* poke <ms> <addr> <value> */
             if (sscanf(line, "%15s %u %x %x", kind, &ms, &addr, &val) != 4)
                 return -1;
@@ -300,6 +340,27 @@ int main(int argc, char **argv)
                 for (int i = 0; i < 12; i++)
                     printf(" %u", rd16(CH[i].ocr));
                 printf("\n");
+            } else if (e->kind == 't') {
+                printf("timers %u %u %u %u %u %u %u %u %u\n", e->ms, rd16(0xA6), rd16(0x96),
+                       rd16(0x126), rd16(0x86), avr->data[0xA1], avr->data[0x91],
+                       avr->data[0x121], avr->data[0x81]);
+            } else if (e->kind == 'x' || e->kind == 'q') {
+                unsigned v;
+                memcpy(&v, e->data + 2, 4);
+                if (e->kind == 'x') {
+                    avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(e->data[0]),
+                                                e->data[1]), v ? 1 : 0);
+                } else if (n_squares < MAX_SQUARES && v > 0) {
+                    unsigned end;
+                    memcpy(&end, e->data + 6, 4);
+                    square_t *q = &squares[n_squares++];
+                    q->port = (char)e->data[0];
+                    q->bit = e->data[1];
+                    q->level = 1;
+                    q->half = F_CPU / (2ull * v);
+                    q->next = avr->cycle;
+                    q->end = (uint64_t)end * (F_CPU / 1000UL);
+                }
             } else if (e->kind == 'w') {
                 poke((uint16_t)(e->data[0] | (e->data[1] << 8)), e->data[2]);
                 pins_dirty = 1;
@@ -310,6 +371,15 @@ int main(int argc, char **argv)
         }
         feeder_poll(&host);
         feeder_poll(&imu);
+        for (int k = 0; k < n_squares; k++) {
+            square_t *q = &squares[k];
+            while (q->next <= avr->cycle && q->next < q->end) {
+                avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(q->port), q->bit),
+                              q->level);
+                q->level ^= 1u;
+                q->next += q->half;
+            }
+        }
         int state = avr_run(avr);
         if (state == cpu_Done || state == cpu_Crashed) {
             printf("crash %u state %d\n", now_ms(), state);

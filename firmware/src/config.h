@@ -8,7 +8,7 @@
 #endif
 
 #define FW_VERSION_MAJOR 0
-#define FW_VERSION_MINOR 2
+#define FW_VERSION_MINOR 3
 #define FW_VERSION_PATCH 0
 
 /* USART0 <-> host through the Mega's ATmega16U2 USB bridge. 250000 baud is
@@ -65,6 +65,31 @@
  * D13, enabled or not: the bootloader switches it on before this firmware runs. */
 #ifndef PB7_CHANNEL_ENABLE
 #define PB7_CHANNEL_ENABLE 0
+#endif
+
+/* ---- fans (docs/hardware.md, "Fans") ------------------------------------------------
+ * A channel named in CONFIGURE's fan mask drives the PWM wire of a 4-pin fan through an
+ * open-drain N-MOSFET buffer (gate pull-down): pin low or undriven = buffer off = the
+ * fan's own pull-up = full speed. Its timer runs at 25 kHz (Intel's 4-pin fan
+ * specification: 21-28 kHz) and the pin's on-fraction is 1 - fan duty; the timer's other
+ * channels are held off while it drives a fan. Every zeroing of the outputs (boot, STOP,
+ * HELLO, a rejected frame, the command watchdog) leaves the fan pins low: fans at full
+ * speed. Only channels in FAN_ALLOWED_MASK may be fans (default 3, 4, 5 on Timer 3 and 9,
+ * 10 on Timer 1); build an arm rig's firmware with -DFAN_ALLOWED_MASK=0x0600u (or 0) so
+ * that no TCA channel can ever be switched to fan mode. */
+#ifndef FAN_PWM_TOP
+#define FAN_PWM_TOP 320u /* phase-correct, prescaler 1: 16 MHz / (2 * 320) = 25 kHz */
+#endif
+#ifndef FAN_ALLOWED_MASK
+#define FAN_ALLOWED_MASK 0x0638u /* channels 3, 4, 5, 9, 10 */
+#endif
+/* Tachometer: open-collector, 2 pulses per revolution, on PK0..PK4 (A8..A12) for fan
+ * channels 3, 4, 5, 9, 10 (10 kOhm pull-up to 5 V); counted over TACH_WINDOW_MS. */
+#ifndef TACH_WINDOW_MS
+#define TACH_WINDOW_MS 500u
+#endif
+#ifndef TACH_PULSES_PER_REV
+#define TACH_PULSES_PER_REV 2u
 #endif
 
 /* ---- device-side thermal limit (firmware/src/therm.h, docs/hardware.md) ----------

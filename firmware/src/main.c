@@ -11,8 +11,13 @@
  *   ch 11    OC1C      PB7          D13: disabled unless PB7_CHANNEL_ENABLE (the
  *            stk500v2 bootloader drives PB7 as its LED after every reset)
  *
+ * Fans: CONFIGURE switches channels (FAN_ALLOWED_MASK: 3, 4, 5, 9, 10) to fan outputs,
+ * their timer to 25 kHz; SET_FANS sets their duty (pin on-fraction = 1 - duty, through
+ * an open-drain buffer: pin low = fan at full speed); tach on PK0..PK4, sampled every 1 ms.
+ *
  * Safety: outputs are zero at boot, on STOP, on HELLO, on any rejected host frame
- * or RX overflow, and when the command watchdog (CMD_TIMEOUT_MS) expires; every
+ * or RX overflow, and when the command watchdog (CMD_TIMEOUT_MS) expires (zero for a
+ * fan channel: pin low, the fan at full speed, cooling); every
  * duty is clamped to its channel cap (<= HARD_DUTY_CAP); a channel whose worst-case
  * thermal bound (therm.h) reaches THERM_T_MAX_C - THERM_MARGIN_K is cut; the hardware
  * watchdog (120 ms) is fed only when the 1 ms tick has advanced and the command
@@ -57,6 +62,12 @@ _Static_assert((uint64_t)0xFFFFu * PWM_TOP + 32767u <= 0xFFFFFFFFu, "apply(): du
 _Static_assert(CMD_TIMEOUT_MS <= 0xFFFFu && TELEMETRY_PERIOD_MS <= 0xFFFFu,
                "HELLO_REPLY carries these as u16");
 _Static_assert(THERM_STEP_MS >= 1u && THERM_STEP_MS < CMD_TIMEOUT_MS, "THERM_STEP_MS out of range");
+/* channels with a tachometer input (PK0..PK4): the only ones that may be fans */
+#define TACH_CAPABLE_MASK 0x0638u
+_Static_assert((FAN_ALLOWED_MASK & ~TACH_CAPABLE_MASK) == 0u,
+               "FAN_ALLOWED_MASK: fans only on channels 3, 4, 5, 9, 10 (tach on PK0..PK4)");
+_Static_assert(FAN_PWM_TOP >= 100u && FAN_PWM_TOP <= 0xFFFFu, "FAN_PWM_TOP out of range");
+_Static_assert(TACH_WINDOW_MS >= 100u && TACH_WINDOW_MS <= 5000u, "TACH_WINDOW_MS out of range");
 
 /* Compiler barrier: the AVR has no memory reordering, but the compiler may move
  * non-volatile buffer accesses across the volatile head/tail accesses. */
@@ -95,10 +106,21 @@ _Static_assert(PROTO_MAX_FRAME <= 255u, "tx_frame() takes the frame length as ui
 static ring_t rx0, tx0, rx1;
 static volatile uint8_t rx_overflow;
 static volatile uint32_t ms_ticks;
+static volatile uint16_t tach_count[5]; /* falling tach edges in the window, per PK bit */
+static volatile uint8_t tach_mask;      /* PK bits of the configured fans */
+static uint8_t tach_prev;               /* their level at the previous tick */
 
+/* 1 ms tick; it also samples the fans' tachometer inputs (PK0..PK4) and counts falling
+ * edges: up to 500 pulses/s, 15000 rpm at 2 pulses per revolution. */
 ISR(TIMER0_COMPA_vect)
 {
     ms_ticks++;
+    uint8_t now = (uint8_t)(PINK & tach_mask);
+    uint8_t fell = (uint8_t)(tach_prev & (uint8_t)~now);
+    tach_prev = now;
+    for (uint8_t b = 0; fell; b++, fell >>= 1)
+        if ((fell & 1u) && tach_count[b] != 0xFFFFu)
+            tach_count[b]++;
 }
 
 ISR(USART0_RX_vect)
@@ -189,9 +211,36 @@ static volatile uint16_t *const OCR[N_CHANNELS] = {
 };
 #define PB7_CHANNEL 11u
 
-static uint16_t duty[N_CHANNELS]; /* applied (after capping), 0..65535 */
-static uint16_t ocr_now[N_CHANNELS], ocr_peak[N_CHANNELS];
+/* the four 16-bit timers, channel group g = channels 3g .. 3g+2 */
+typedef struct {
+    volatile uint8_t *tccra, *tccrb;
+    volatile uint16_t *icr, *tcnt;
+} pwm_timer_t;
+static const pwm_timer_t TIMERS[4] = {
+    {&TCCR4A, &TCCR4B, &ICR4, &TCNT4}, /* ch 0..2 */
+    {&TCCR3A, &TCCR3B, &ICR3, &TCNT3}, /* ch 3..5 */
+    {&TCCR5A, &TCCR5B, &ICR5, &TCNT5}, /* ch 6..8 */
+    {&TCCR1A, &TCCR1B, &ICR1, &TCNT1}, /* ch 9..11 */
+};
+/* the same bit positions in every timer: COMnA1/B1/C1, WGMn1 (A), WGMn3, CSn0, CSn1 (B) */
+#define COMS_ALL (_BV(COM1A1) | _BV(COM1B1) | _BV(COM1C1))
+#define WGM_A _BV(WGM11)
+#define WGM_B _BV(WGM13) /* mode 10: phase-correct PWM, TOP = ICRn */
+#define CLK_HEATER _BV(CS11) /* clk/8: 1 kHz at PWM_TOP 1000 */
+#define CLK_FAN _BV(CS10)    /* clk/1: 25 kHz at FAN_PWM_TOP 320 */
+/* PK bit of each fan-capable channel's tachometer input (0xFF: none) */
+static const uint8_t TACH_BIT[N_CHANNELS] = {0xFF, 0xFF, 0xFF, 0, 1, 2,
+                                             0xFF, 0xFF, 0xFF, 3, 4, 0xFF};
+#define FAN_FULL 0xFFFFu
+
+static uint16_t duty[N_CHANNELS]; /* applied heater duty (after capping), 0..65535 */
+static uint16_t ocr_now[N_CHANNELS], ocr_peak[N_CHANNELS]; /* heater on-counts (therm) */
 static uint16_t cap[N_CHANNELS];
+static uint16_t fan_mask;                /* channels driving fans (CONFIGURE) */
+static uint16_t fan_off_mask;            /* heater channels sharing a fan's timer: held off */
+static uint16_t fan_duty[N_CHANNELS];    /* applied fan duty, 65535 = full speed */
+static uint16_t tach_rpm[5];
+static uint32_t tach_last_ms;
 static uint16_t faults;
 static uint8_t armed;
 static uint32_t last_cmd_ms;
@@ -204,8 +253,28 @@ static uint16_t hard_cap(uint8_t ch)
     return HARD_DUTY_CAP;
 }
 
+/* the cap of a heater channel: 0 for a fan channel and for the other channels of its
+ * timer (they run at the fans' 25 kHz and are not heaters while it does) */
+static uint16_t heater_cap(uint8_t ch)
+{
+    return ((fan_mask | fan_off_mask) >> ch) & 1u ? 0u : cap[ch];
+}
+
+/* fan duty d (65535 = full speed) -> pin on-fraction 1 - d (open-drain buffer) */
+static void apply_fan(uint8_t ch, uint16_t d)
+{
+    fan_duty[ch] = d;
+    duty[ch] = 0;
+    ocr_now[ch] = 0; /* not a TCA: the thermal bound cools */
+    *OCR[ch] = (uint16_t)(((uint32_t)(FAN_FULL - d) * FAN_PWM_TOP + 32767UL) / 65535UL);
+}
+
 static void apply(uint8_t ch, uint16_t d)
 {
+    if ((fan_mask >> ch) & 1u) { /* a fan channel is never a heater */
+        apply_fan(ch, FAN_FULL);
+        return;
+    }
     if (therm.held & (1u << ch)) { /* thermally cut: zero until the bound has cooled */
         if (d)
             faults |= FAULT_THERMAL_LIMIT;
@@ -220,11 +289,33 @@ static void apply(uint8_t ch, uint16_t d)
     *OCR[ch] = ocr;
 }
 
+/* heaters off, fans at full speed (every fan pin low) */
 static void outputs_zero(void)
 {
     for (uint8_t i = 0; i < N_CHANNELS; i++)
-        apply(i, 0);
+        apply(i, 0); /* a fan channel: full speed */
     armed = 0;
+}
+
+static uint8_t group_coms(uint8_t g)
+{
+    /* OC1C stays a plain output (driven low) unless the PB7 channel is enabled */
+    return (g == 3 && !PB7_CHANNEL_ENABLE) ? (uint8_t)(COMS_ALL & ~_BV(COM1C1)) : COMS_ALL;
+}
+
+/* Switch timer group g between heater PWM (1 kHz) and fan PWM (25 kHz). The outputs are
+ * disconnected while the timer is reprogrammed: the pins follow their PORT bit, low. */
+static void timer_mode(uint8_t g, uint8_t fan)
+{
+    const pwm_timer_t *t = &TIMERS[g];
+    *t->tccra = WGM_A;
+    *t->tccrb = 0;
+    *t->tcnt = 0;
+    *t->icr = fan ? FAN_PWM_TOP : PWM_TOP;
+    for (uint8_t k = 0; k < 3; k++)
+        *OCR[3 * g + k] = 0;
+    *t->tccrb = (uint8_t)(WGM_B | (fan ? CLK_FAN : CLK_HEATER));
+    *t->tccra = (uint8_t)(WGM_A | group_coms(g));
 }
 
 static void pwm_init(void)
@@ -430,18 +521,111 @@ static void send_telemetry(uint32_t now)
     send(&m);
 }
 
+static void send_fan_telemetry(uint32_t now)
+{
+    proto_msg_t m;
+    proto_fan_telemetry_t *f = &m.u.fan;
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_FAN_TELEMETRY;
+    f->time_ms = now;
+    f->fan_mask = fan_mask;
+    for (uint8_t i = 0; i < N_CHANNELS; i++) {
+        if (!((fan_mask >> i) & 1u))
+            continue;
+        f->duty[f->n] = fan_duty[i];
+        f->rpm[f->n] = tach_rpm[TACH_BIT[i]];
+        f->n++;
+    }
+    send(&m);
+}
+
 static void set_powers(const proto_channels_t *c)
 {
     for (uint8_t i = 0; i < N_CHANNELS; i++) {
         uint16_t want = i < c->n ? c->duty[i] : 0;
-        if (want > cap[i]) {
-            want = cap[i];
+        if ((fan_mask >> i) & 1u) { /* SET_FANS drives a fan channel, not SET_POWERS */
+            if (want)
+                faults |= FAULT_DUTY_CAPPED;
+            continue;
+        }
+        uint16_t limit = heater_cap(i);
+        if (want > limit) {
+            want = limit;
             faults |= FAULT_DUTY_CAPPED;
         }
         apply(i, want);
     }
     armed = 1;
     last_cmd_ms = millis();
+}
+
+static void set_fans(const proto_channels_t *c)
+{
+    uint8_t k = 0;
+    for (uint8_t i = 0; i < N_CHANNELS; i++)
+        if ((fan_mask >> i) & 1u)
+            apply_fan(i, c->duty[k++]);
+    armed = 1;
+    last_cmd_ms = millis();
+}
+
+/* Apply a fan mask: heaters off, every timer holding a fan at 25 kHz (the others back at
+ * 1 kHz), every fan at full speed, their tach inputs (with pull-ups) watched. */
+static void configure(uint16_t mask)
+{
+    outputs_zero();
+    uint8_t was = 0, now = 0;
+    for (uint8_t g = 0; g < 4; g++) {
+        if ((fan_mask >> (3 * g)) & 7u)
+            was |= (uint8_t)(1u << g);
+        if ((mask >> (3 * g)) & 7u)
+            now |= (uint8_t)(1u << g);
+    }
+    fan_mask = mask;
+    fan_off_mask = 0;
+    for (uint8_t g = 0; g < 4; g++) {
+        if (((was ^ now) >> g) & 1u)
+            timer_mode(g, (now >> g) & 1u);
+        if ((now >> g) & 1u)
+            fan_off_mask |= (uint16_t)((7u << (3 * g)) & ~mask);
+    }
+    uint8_t pk = 0;
+    for (uint8_t i = 0; i < N_CHANNELS; i++) {
+        if ((mask >> i) & 1u) {
+            apply_fan(i, FAN_FULL);
+            pk |= (uint8_t)(1u << TACH_BIT[i]);
+        } else {
+            fan_duty[i] = 0;
+        }
+    }
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE)
+    {
+        PORTK = (uint8_t)((PORTK & ~0x1Fu) | pk); /* pull-ups on the tach inputs in use */
+        tach_mask = pk;
+        tach_prev = (uint8_t)(PINK & pk);
+        memset((void *)tach_count, 0, sizeof tach_count);
+    }
+    memset(tach_rpm, 0, sizeof tach_rpm);
+    tach_last_ms = millis();
+}
+
+/* RPM of each tach input over the window that just ended. */
+static void tach_run(uint32_t now)
+{
+    uint32_t span = now - tach_last_ms;
+    if (span < TACH_WINDOW_MS)
+        return;
+    uint16_t counts[5];
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE)
+    {
+        memcpy(counts, (const void *)tach_count, sizeof counts);
+        memset((void *)tach_count, 0, sizeof tach_count);
+    }
+    tach_last_ms = now;
+    for (uint8_t b = 0; b < 5; b++) {
+        uint32_t rpm = (uint32_t)counts[b] * 60000UL / (TACH_PULSES_PER_REV * span);
+        tach_rpm[b] = rpm > 0xFFFFu ? 0xFFFFu : (uint16_t)rpm;
+    }
 }
 
 static void handle(const proto_msg_t *m)
@@ -470,6 +654,21 @@ static void handle(const proto_msg_t *m)
     case PROTO_CLEAR_FAULTS:
         faults &= (uint16_t)~LATCHED_FAULTS;
         send_ack(m->seq, m->type);
+        break;
+    case PROTO_CONFIGURE:
+        if ((m->u.cfg.fan_mask & ~FAN_ALLOWED_MASK) || m->u.cfg.n_imus != 1) {
+            fault_nak(m->seq, m->type, PROTO_BAD_VALUE);
+            break;
+        }
+        configure(m->u.cfg.fan_mask);
+        send_ack(m->seq, m->type);
+        break;
+    case PROTO_SET_FANS:
+        if (m->u.ch.n != proto_popcount16(fan_mask)) {
+            fault_nak(m->seq, m->type, PROTO_BAD_CHANNEL_COUNT);
+            break;
+        }
+        set_fans(&m->u.ch);
         break;
     case PROTO_SET_CAPS:
         if (m->u.ch.n > N_CHANNELS) {
@@ -510,6 +709,7 @@ int main(void)
     uint32_t last_tel = millis(), wdt_fed_ms = last_tel;
     therm_last_ms = last_tel;
 
+    tach_last_ms = last_tel;
     for (;;) {
         uint8_t b;
         while (ring_get(&rx0, &b)) {
@@ -556,9 +756,12 @@ int main(void)
             faults |= FAULT_IMU_STALE;
         else
             faults &= (uint16_t)~FAULT_IMU_STALE;
+        tach_run(now);
         if ((now - last_tel) >= TELEMETRY_PERIOD_MS) {
             last_tel = now;
             send_telemetry(now);
+            if (fan_mask)
+                send_fan_telemetry(now);
         }
         /* Feed the hardware watchdog only when the tick has advanced since the last
          * feed, after the command watchdog and the thermal bound were checked against

@@ -113,6 +113,14 @@ long cobs_decode(const uint8_t *in, size_t n, uint8_t *out, size_t cap)
     return (long)o;
 }
 
+uint8_t proto_popcount16(uint16_t v)
+{
+    uint8_t n = 0;
+    for (; v; v &= (uint16_t)(v - 1u))
+        n++;
+    return n;
+}
+
 /* ---- body encoder ------------------------------------------------------ */
 
 static uint8_t *put_channels(uint8_t *p, const proto_channels_t *c)
@@ -140,10 +148,43 @@ size_t proto_encode_body(const proto_msg_t *m, uint8_t *body, size_t cap)
         break;
     case PROTO_SET_POWERS:
     case PROTO_SET_CAPS:
+    case PROTO_SET_FANS:
         if (m->u.ch.n > PROTO_MAX_CHANNELS)
             return 0;
         p = put_channels(p, &m->u.ch);
         break;
+    case PROTO_CONFIGURE:
+        p = put_u16(p, m->u.cfg.fan_mask);
+        *p++ = m->u.cfg.n_imus;
+        break;
+    case PROTO_FAN_TELEMETRY: {
+        const proto_fan_telemetry_t *f = &m->u.fan;
+        if (f->n != proto_popcount16(f->fan_mask))
+            return 0;
+        p = put_u32(p, f->time_ms);
+        p = put_u16(p, f->fan_mask);
+        for (uint8_t i = 0; i < f->n; i++) {
+            p = put_u16(p, f->duty[i]);
+            p = put_u16(p, f->rpm[i]);
+        }
+        break;
+    }
+    case PROTO_IMU_TELEMETRY: {
+        const proto_imu_telemetry_t *t = &m->u.imu;
+        if (t->n > PROTO_MAX_IMUS)
+            return 0;
+        p = put_u32(p, t->time_ms);
+        *p++ = t->n;
+        for (uint8_t i = 0; i < t->n; i++) {
+            const proto_imu_sample_t *s = &t->imu[i];
+            *p++ = s->index;
+            p = put_u16(p, s->age_ms);
+            p = put_u64(p, (uint64_t)s->timestamp_us);
+            for (uint8_t k = 0; k < 4; k++)
+                p = put_f32(p, s->quat[k]);
+        }
+        break;
+    }
     case PROTO_HELLO_REPLY: {
         const proto_hello_reply_t *h = &m->u.hello_reply;
         *p++ = h->protocol_version;
@@ -243,8 +284,9 @@ uint8_t proto_decode_body(const uint8_t *body, size_t n, proto_msg_t *out)
     uint8_t type = body[1];
     switch (type) {
     case PROTO_HELLO: case PROTO_SET_POWERS: case PROTO_HEARTBEAT: case PROTO_STOP:
-    case PROTO_CLEAR_FAULTS: case PROTO_SET_CAPS: case PROTO_HELLO_REPLY: case PROTO_ACK:
-    case PROTO_TELEMETRY: case PROTO_NAK:
+    case PROTO_CLEAR_FAULTS: case PROTO_SET_CAPS: case PROTO_CONFIGURE: case PROTO_SET_FANS:
+    case PROTO_HELLO_REPLY: case PROTO_ACK: case PROTO_TELEMETRY: case PROTO_NAK:
+    case PROTO_FAN_TELEMETRY: case PROTO_IMU_TELEMETRY:
         break;
     default:
         return PROTO_UNKNOWN_TYPE;
@@ -263,9 +305,63 @@ uint8_t proto_decode_body(const uint8_t *body, size_t n, proto_msg_t *out)
         if (plen != 0)
             rc = PROTO_BAD_LENGTH;
         break;
-    case PROTO_SET_POWERS: case PROTO_SET_CAPS:
+    case PROTO_SET_POWERS: case PROTO_SET_CAPS: case PROTO_SET_FANS:
         rc = get_channels(p, plen, &m.u.ch);
         break;
+    case PROTO_CONFIGURE:
+        if (plen != 3) {
+            rc = PROTO_BAD_LENGTH;
+            break;
+        }
+        m.u.cfg.fan_mask = get_u16(p);
+        m.u.cfg.n_imus = p[2];
+        break;
+    case PROTO_FAN_TELEMETRY: {
+        proto_fan_telemetry_t *f = &m.u.fan;
+        if (plen < PROTO_FAN_FIXED) {
+            rc = PROTO_BAD_LENGTH;
+            break;
+        }
+        f->time_ms = get_u32(p);
+        f->fan_mask = get_u16(p + 4);
+        f->n = proto_popcount16(f->fan_mask);
+        if (plen != PROTO_FAN_FIXED + 4u * f->n) {
+            rc = PROTO_BAD_LENGTH;
+            break;
+        }
+        for (uint8_t i = 0; i < f->n; i++) {
+            f->duty[i] = get_u16(p + PROTO_FAN_FIXED + 4 * i);
+            f->rpm[i] = get_u16(p + PROTO_FAN_FIXED + 4 * i + 2);
+        }
+        break;
+    }
+    case PROTO_IMU_TELEMETRY: {
+        proto_imu_telemetry_t *t = &m.u.imu;
+        if (plen < 5) {
+            rc = PROTO_BAD_LENGTH;
+            break;
+        }
+        t->time_ms = get_u32(p);
+        t->n = p[4];
+        if (t->n > PROTO_MAX_IMUS) {
+            rc = PROTO_BAD_CHANNEL_COUNT;
+            break;
+        }
+        if (plen != 5u + PROTO_IMU_ENTRY * t->n) {
+            rc = PROTO_BAD_LENGTH;
+            break;
+        }
+        for (uint8_t i = 0; i < t->n; i++) {
+            const uint8_t *e = p + 5 + PROTO_IMU_ENTRY * i;
+            proto_imu_sample_t *s = &t->imu[i];
+            s->index = e[0];
+            s->age_ms = get_u16(e + 1);
+            s->timestamp_us = (int64_t)get_u64(e + 3);
+            for (uint8_t k = 0; k < 4; k++)
+                s->quat[k] = get_f32(e + 11 + 4 * k);
+        }
+        break;
+    }
     case PROTO_HELLO_REPLY: {
         proto_hello_reply_t *h = &m.u.hello_reply;
         if (plen != 12) {

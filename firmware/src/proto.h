@@ -21,6 +21,9 @@
 #define PROTO_MAX_FRAME (PROTO_MAX_ENCODED + 1u)                                 /* 104 */
 #define PROTO_MAX_CHANNELS 16u
 #define PROTO_TELEMETRY_FIXED 47u /* bytes before the channel count */
+#define PROTO_MAX_IMUS 3u         /* IMU samples in one IMU_TELEMETRY */
+#define PROTO_IMU_ENTRY 27u       /* index u8, age u16, timestamp i64, quaternion 4 f32 */
+#define PROTO_FAN_FIXED 6u        /* FAN_TELEMETRY: time u32, fan mask u16 */
 
 /* Buffer-size relations the codec relies on (proto_encode_body writes a message into
  * a PROTO_MAX_BODY buffer before it checks the length; the streaming decoder counts
@@ -30,6 +33,10 @@ _Static_assert(PROTO_TELEMETRY_FIXED + 1u + 2u * PROTO_MAX_CHANNELS <= PROTO_MAX
 _Static_assert(1u + 2u * PROTO_MAX_CHANNELS <= PROTO_MAX_PAYLOAD,
                "the largest SET_POWERS/SET_CAPS must fit PROTO_MAX_PAYLOAD");
 _Static_assert(12u <= PROTO_MAX_PAYLOAD, "HELLO_REPLY must fit PROTO_MAX_PAYLOAD");
+_Static_assert(5u + PROTO_IMU_ENTRY * PROTO_MAX_IMUS <= PROTO_MAX_PAYLOAD,
+               "the largest IMU_TELEMETRY must fit PROTO_MAX_PAYLOAD");
+_Static_assert(PROTO_FAN_FIXED + 4u * PROTO_MAX_CHANNELS <= PROTO_MAX_PAYLOAD,
+               "the largest FAN_TELEMETRY must fit PROTO_MAX_PAYLOAD");
 _Static_assert(PROTO_MAX_PAYLOAD <= 255u, "the length byte is a u8");
 _Static_assert(PROTO_MAX_ENCODED <= 255u, "proto_decoder_t.len is a uint8_t");
 _Static_assert(PROTO_MAX_FRAME == PROTO_MAX_ENCODED + 1u, "frame = COBS body + delimiter");
@@ -43,10 +50,14 @@ enum proto_type {
     PROTO_STOP = 0x04,
     PROTO_CLEAR_FAULTS = 0x05,
     PROTO_SET_CAPS = 0x06,
+    PROTO_CONFIGURE = 0x07,
+    PROTO_SET_FANS = 0x08,
     PROTO_HELLO_REPLY = 0x81,
     PROTO_ACK = 0x82,
     PROTO_TELEMETRY = 0x83,
-    PROTO_NAK = 0x84
+    PROTO_NAK = 0x84,
+    PROTO_FAN_TELEMETRY = 0x85,
+    PROTO_IMU_TELEMETRY = 0x86
 };
 
 enum proto_nak {
@@ -100,11 +111,40 @@ typedef struct {
 } proto_telemetry_t;
 
 typedef struct {
+    uint16_t fan_mask; /* channels driving fans (bit i = channel i) */
+    uint8_t n_imus;    /* N100 streams read and forwarded: Serial1 .. Serial<n_imus> */
+} proto_configure_t;
+
+typedef struct {
+    uint32_t time_ms;
+    uint16_t fan_mask;
+    uint8_t n; /* popcount(fan_mask), derived by the decoder, checked by the encoder */
+    uint16_t duty[PROTO_MAX_CHANNELS]; /* applied fan duty, ascending channel order */
+    uint16_t rpm[PROTO_MAX_CHANNELS];  /* tachometer, revolutions per minute */
+} proto_fan_telemetry_t;
+
+typedef struct {
+    uint8_t index; /* 0: Serial1, 1: Serial2, 2: Serial3 */
+    uint16_t age_ms;
+    int64_t timestamp_us;
+    float quat[4]; /* w x y z */
+} proto_imu_sample_t;
+
+typedef struct {
+    uint32_t time_ms;
+    uint8_t n;
+    proto_imu_sample_t imu[PROTO_MAX_IMUS];
+} proto_imu_telemetry_t;
+
+typedef struct {
     uint8_t version;
     uint8_t type;
     uint8_t seq;
     union {
-        proto_channels_t ch; /* SET_POWERS, SET_CAPS */
+        proto_channels_t ch; /* SET_POWERS, SET_CAPS, SET_FANS */
+        proto_configure_t cfg;
+        proto_fan_telemetry_t fan;
+        proto_imu_telemetry_t imu;
         proto_hello_reply_t hello_reply;
         struct { uint8_t acked_seq, acked_type; } ack;
         struct { uint8_t nak_seq, nak_type, code; } nak;
@@ -141,6 +181,9 @@ size_t proto_encode(const proto_msg_t *m, uint8_t *out, size_t cap);
 uint8_t proto_decode_body(const uint8_t *body, size_t n, proto_msg_t *out);
 uint8_t proto_decode_frame(const uint8_t *enc, size_t n, proto_msg_t *out,
                            uint8_t *err_seq, uint8_t *err_type);
+
+/* Number of set bits (fan channels in a fan mask). */
+uint8_t proto_popcount16(uint16_t v);
 
 void proto_decoder_init(proto_decoder_t *d);
 /* Feed one received byte. Returns 1 when *out holds a new message, -1 when a

@@ -87,7 +87,10 @@ static const struct { const char *name; uint8_t id; } TYPES[] = {
     {"CLEAR_FAULTS", PROTO_CLEAR_FAULTS}, {"SET_CAPS", PROTO_SET_CAPS},
     {"HELLO_REPLY", PROTO_HELLO_REPLY}, {"ACK", PROTO_ACK},
     {"TELEMETRY", PROTO_TELEMETRY}, {"NAK", PROTO_NAK},
+    {"CONFIGURE", PROTO_CONFIGURE}, {"SET_FANS", PROTO_SET_FANS},
+    {"FAN_TELEMETRY", PROTO_FAN_TELEMETRY}, {"IMU_TELEMETRY", PROTO_IMU_TELEMETRY},
 };
+#define N_TYPES (sizeof TYPES / sizeof TYPES[0])
 
 static void msg_from_json(int v, proto_msg_t *m)
 {
@@ -104,8 +107,43 @@ static void msg_from_json(int v, proto_msg_t *m)
     switch (m->type) {
     case PROTO_SET_POWERS:
     case PROTO_SET_CAPS:
+    case PROTO_SET_FANS:
         get_channels(f, &m->u.ch);
         break;
+    case PROTO_CONFIGURE:
+        m->u.cfg.fan_mask = (uint16_t)num(f, "fan_mask");
+        m->u.cfg.n_imus = (uint8_t)num(f, "n_imus");
+        break;
+    case PROTO_FAN_TELEMETRY: {
+        proto_fan_telemetry_t *ft = &m->u.fan;
+        int d = json_get(pool, f, "duties"), r = json_get(pool, f, "rpm");
+        ft->time_ms = (uint32_t)num(f, "time_ms");
+        ft->fan_mask = (uint16_t)num(f, "fan_mask");
+        ft->n = (uint8_t)pool[d].len;
+        CHECK(pool[r].len == pool[d].len, "fan telemetry: duties/rpm lengths");
+        for (int i = 0; i < ft->n && i < (int)PROTO_MAX_CHANNELS; i++) {
+            ft->duty[i] = (uint16_t)pool[json_at(pool, d, i)].inum;
+            ft->rpm[i] = (uint16_t)pool[json_at(pool, r, i)].inum;
+        }
+        break;
+    }
+    case PROTO_IMU_TELEMETRY: {
+        proto_imu_telemetry_t *it = &m->u.imu;
+        int ix = json_get(pool, f, "indices"), ag = json_get(pool, f, "ages_ms"),
+            ts = json_get(pool, f, "timestamps_us"), qs = json_get(pool, f, "quaternions");
+        it->time_ms = (uint32_t)num(f, "time_ms");
+        it->n = (uint8_t)pool[ix].len;
+        for (int i = 0; i < it->n && i < (int)PROTO_MAX_IMUS; i++) {
+            proto_imu_sample_t *smp = &it->imu[i];
+            int q = json_at(pool, qs, i);
+            smp->index = (uint8_t)pool[json_at(pool, ix, i)].inum;
+            smp->age_ms = (uint16_t)pool[json_at(pool, ag, i)].inum;
+            smp->timestamp_us = (int64_t)pool[json_at(pool, ts, i)].inum;
+            for (int k = 0; k < 4; k++)
+                smp->quat[k] = fnum_at(q, k);
+        }
+        break;
+    }
     case PROTO_HELLO_REPLY: {
         proto_hello_reply_t *h = &m->u.hello_reply;
         int fw = json_get(pool, f, "firmware_version");
@@ -166,7 +204,31 @@ static int msg_eq(const proto_msg_t *a, const proto_msg_t *b)
     switch (a->type) {
     case PROTO_SET_POWERS:
     case PROTO_SET_CAPS:
+    case PROTO_SET_FANS:
         return channels_eq(&a->u.ch, &b->u.ch);
+    case PROTO_CONFIGURE:
+        return a->u.cfg.fan_mask == b->u.cfg.fan_mask && a->u.cfg.n_imus == b->u.cfg.n_imus;
+    case PROTO_FAN_TELEMETRY: {
+        const proto_fan_telemetry_t *x = &a->u.fan, *y = &b->u.fan;
+        if (x->time_ms != y->time_ms || x->fan_mask != y->fan_mask || x->n != y->n)
+            return 0;
+        for (uint8_t i = 0; i < x->n; i++)
+            if (x->duty[i] != y->duty[i] || x->rpm[i] != y->rpm[i])
+                return 0;
+        return 1;
+    }
+    case PROTO_IMU_TELEMETRY: {
+        const proto_imu_telemetry_t *x = &a->u.imu, *y = &b->u.imu;
+        if (x->time_ms != y->time_ms || x->n != y->n)
+            return 0;
+        for (uint8_t i = 0; i < x->n; i++) {
+            const proto_imu_sample_t *p = &x->imu[i], *q = &y->imu[i];
+            if (p->index != q->index || p->age_ms != q->age_ms ||
+                p->timestamp_us != q->timestamp_us || memcmp(p->quat, q->quat, sizeof p->quat))
+                return 0;
+        }
+        return 1;
+    }
     case PROTO_HELLO_REPLY:
         return memcmp(a->u.hello_reply.fw, b->u.hello_reply.fw, 3) == 0 &&
                a->u.hello_reply.protocol_version == b->u.hello_reply.protocol_version &&
@@ -394,7 +456,7 @@ static void random_msg(proto_msg_t *m)
 {
     memset(m, 0, sizeof *m);
     m->version = PROTO_VERSION;
-    m->type = TYPES[rnd() % 10].id;
+    m->type = TYPES[rnd() % N_TYPES].id;
     m->seq = (uint8_t)rnd();
     proto_channels_t *ch = (m->type == PROTO_TELEMETRY) ? &m->u.tel.ch : &m->u.ch;
     ch->n = (uint8_t)(rnd() % (PROTO_MAX_CHANNELS + 1));
@@ -412,6 +474,34 @@ static void random_msg(proto_msg_t *m)
     case PROTO_NAK:
         m->u.nak.code = (uint8_t)rnd();
         break;
+    case PROTO_CONFIGURE:
+        m->u.cfg.fan_mask = (uint16_t)rnd();
+        m->u.cfg.n_imus = (uint8_t)rnd();
+        break;
+    case PROTO_FAN_TELEMETRY: {
+        proto_fan_telemetry_t *f = &m->u.fan;
+        f->time_ms = rnd();
+        f->fan_mask = (uint16_t)rnd();
+        f->n = proto_popcount16(f->fan_mask);
+        for (int i = 0; i < f->n; i++) {
+            f->duty[i] = (uint16_t)rnd();
+            f->rpm[i] = (uint16_t)(rnd() & 0x1FFF);
+        }
+        break;
+    }
+    case PROTO_IMU_TELEMETRY: {
+        proto_imu_telemetry_t *t = &m->u.imu;
+        t->time_ms = rnd();
+        t->n = (uint8_t)(rnd() % (PROTO_MAX_IMUS + 1));
+        for (int i = 0; i < t->n; i++) {
+            t->imu[i].index = (uint8_t)(rnd() % 3);
+            t->imu[i].age_ms = (uint16_t)rnd();
+            t->imu[i].timestamp_us = (int64_t)(((uint64_t)rnd() << 32) | rnd());
+            for (int k = 0; k < 4; k++)
+                t->imu[i].quat[k] = (float)(int32_t)rnd() / 2147483648.0f;
+        }
+        break;
+    }
     case PROTO_TELEMETRY:
         m->u.tel.time_ms = rnd();
         m->u.tel.faults = (uint16_t)rnd();

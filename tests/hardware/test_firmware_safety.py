@@ -48,6 +48,7 @@ class SimRun:
     pins: list[tuple[int, int, int]] = field(default_factory=list)  # (sim us, channel, level)
     resets: list[int] = field(default_factory=list)  # sim us
     probes: dict[int, list[int]] = field(default_factory=dict)
+    timers: dict[int, list[int]] = field(default_factory=dict)  # ICRn, TCCRnB per group
 
     def telemetry(self) -> list[tuple[int, p.Telemetry]]:
         return [(t, m) for t, m in self.msgs if isinstance(m, p.Telemetry)]
@@ -96,6 +97,8 @@ def run_sim(script: list[str], name: str) -> SimRun:
             run.resets.append(int(parts[1]))
         elif parts[:1] == ["probe"]:
             run.probes[int(parts[1])] = [int(x) for x in parts[2:]]
+        elif parts[:1] == ["timers"]:
+            run.timers[int(parts[1])] = [int(x) for x in parts[2:]]
     assert dec.frames_rejected == 0, dec.last_error
     return run
 

@@ -10,16 +10,20 @@ from tcawrist.hardware import protocol as p
 from tcawrist.hardware.protocol import (
     Ack,
     ClearFaults,
+    Configure,
     Decoder,
+    FanTelemetry,
     FaultFlag,
     Heartbeat,
     Hello,
     HelloReply,
+    ImuTelemetry,
     Nak,
     NakCode,
     ProtocolError,
     ResetCause,
     SetCaps,
+    SetFans,
     SetPowers,
     Stop,
     Telemetry,
@@ -59,6 +63,12 @@ ALL_MESSAGES = [
         duties=tuple(range(0, 16000, 1000)),
         seq=10,
     ),
+    Configure(fan_mask=0x0038, n_imus=3, seq=11),
+    SetFans(duties=(65535, 0, 1234), seq=12),
+    FanTelemetry(time_ms=99, fan_mask=0x0638, duties=(1, 2, 3, 4, 5),
+                 rpm=(6000, 0, 1, 65535, 7), seq=13),
+    ImuTelemetry(time_ms=5, indices=(1, 2), ages_ms=(3, 65535), timestamps_us=(-(2**62), 8),
+                 quaternions=((0.5, 0.5, 0.5, 0.5), (1.0, 0.0, 0.0, 0.0)), seq=14),
 ]
 
 
@@ -90,6 +100,15 @@ def test_telemetry_payload_size_and_max_frame() -> None:
     body = encode_body(msg)
     assert len(body) - 6 == 47 + 1 + 2 * p.MAX_CHANNELS
     assert len(encode(msg)) <= p.MAX_FRAME
+
+
+def test_largest_new_telemetry_frames_fit() -> None:
+    fans = FanTelemetry(fan_mask=0xFFFF, duties=(65535,) * 16, rpm=(65535,) * 16)
+    imus = ImuTelemetry(indices=(0, 1, 2), ages_ms=(0,) * 3, timestamps_us=(0,) * 3,
+                        quaternions=((1.0, 0.0, 0.0, 0.0),) * 3)
+    assert len(encode_body(fans)) - 6 == 6 + 4 * 16
+    assert len(encode_body(imus)) - 6 == 5 + 27 * 3
+    assert max(len(encode(fans)), len(encode(imus))) <= p.MAX_FRAME
 
 
 def test_decoder_handles_byte_by_byte_and_concatenated_frames() -> None:
@@ -151,6 +170,13 @@ def test_version_mismatch_rejected_except_hello() -> None:
         (Telemetry(euler=(1e39, 0.0, 0.0)), r"float32 range"),
         (Telemetry(time_ms=-1), r"time_ms out of range"),
         (HelloReply(firmware_version=(1, 2)), r"firmware_version needs 3 parts"),
+        (Configure(fan_mask=1 << 16), r"fan_mask out of range"),
+        (FanTelemetry(fan_mask=0x3, duties=(1,), rpm=(1,)),
+         r"1 duties and 1 rpm values for 2 fan channels"),
+        (ImuTelemetry(indices=(1, 2, 3, 4), ages_ms=(0,) * 4, timestamps_us=(0,) * 4,
+                      quaternions=((1, 0, 0, 0),) * 4), r"too many IMUs in IMU_TELEMETRY: 4"),
+        (ImuTelemetry(indices=(1,), ages_ms=(), timestamps_us=(0,),
+                      quaternions=((1, 0, 0, 0),)), r"1 indices, 0 ages"),
     ],
 )
 def test_encode_rejects_bad_fields(msg: p.Message, match: str) -> None:

@@ -26,10 +26,14 @@ CLASSES = {
         protocol.Stop,
         protocol.ClearFaults,
         protocol.SetCaps,
+        protocol.Configure,
+        protocol.SetFans,
         protocol.HelloReply,
         protocol.Ack,
         protocol.Telemetry,
         protocol.Nak,
+        protocol.FanTelemetry,
+        protocol.ImuTelemetry,
     )
 }
 

@@ -19,14 +19,18 @@ from tcawrist.hardware.crc import crc8_maxim, crc16_ccitt_false, crc16_xmodem
 from tcawrist.hardware.protocol import (
     Ack,
     ClearFaults,
+    Configure,
+    FanTelemetry,
     FaultFlag,
     Heartbeat,
     Hello,
     HelloReply,
+    ImuTelemetry,
     Nak,
     NakCode,
     ResetCause,
     SetCaps,
+    SetFans,
     SetPowers,
     Stop,
     Telemetry,
@@ -49,7 +53,7 @@ def _fields(msg: Any) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for k, v in d.items():
         if isinstance(v, tuple):
-            v = list(v)
+            v = [list(x) if isinstance(x, tuple) else x for x in v]
         elif isinstance(v, int):
             v = int(v)
         out[k] = v
@@ -116,6 +120,33 @@ def messages() -> list[Any]:
             duties=(),
             seq=255,
         ),
+        Configure(fan_mask=0x0038, n_imus=1, seq=10),
+        Configure(fan_mask=0, n_imus=3, seq=11),
+        Configure(fan_mask=0x0600, n_imus=2, seq=12),
+        SetFans(duties=(65535, 0, 32768), seq=13),
+        SetFans(duties=(), seq=14),
+        FanTelemetry(time_ms=4321, fan_mask=0x0038, duties=(65535, 0, 32768),
+                     rpm=(5400, 0, 2700), seq=15),
+        FanTelemetry(time_ms=0xFFFFFFFF, fan_mask=0x0200, duties=(1,), rpm=(65535,), seq=16),
+        FanTelemetry(time_ms=0, fan_mask=0, seq=17),
+        ImuTelemetry(
+            time_ms=98765,
+            indices=(1, 2),
+            ages_ms=(4, 65535),
+            timestamps_us=(1234567890123, -1),
+            quaternions=((f32(0.7071067811865476), 0.0, f32(0.7071067811865476), 0.0),
+                         (1.0, 0.0, 0.0, 0.0)),
+            seq=18,
+        ),
+        ImuTelemetry(
+            time_ms=7,
+            indices=(0, 1, 2),
+            ages_ms=(0, 1, 2),
+            timestamps_us=(10, 20, 30),
+            quaternions=((0.5, -0.5, 0.5, -0.5), (0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)),
+            seq=19,
+        ),
+        ImuTelemetry(time_ms=1, seq=20),
     ]
 
 
@@ -168,6 +199,31 @@ def invalid_frames() -> list[dict[str, str]]:
             "frame": (cobs_encode(b"\x01\x03\x00") + b"\x00").hex(),
         },
         {"name": "cobs_overrun", "code": "BAD_FRAMING", "frame": "0901020300"},
+        {
+            "name": "configure_short",
+            "code": "BAD_LENGTH",
+            "frame": _raw(bytes((1, 0x07, 1, 2, 0x38, 0x00))),
+        },
+        {
+            "name": "set_fans_vs_length",
+            "code": "BAD_LENGTH",
+            "frame": _raw(bytes((1, 0x08, 1, 3, 2, 0xFF, 0xFF))),
+        },
+        {
+            "name": "fan_telemetry_vs_mask",
+            "code": "BAD_LENGTH",
+            "frame": _raw(bytes((1, 0x85, 1, 10, 0, 0, 0, 0, 0x38, 0x00, 1, 0, 2, 0))),
+        },
+        {
+            "name": "imu_telemetry_too_many",
+            "code": "BAD_CHANNEL_COUNT",
+            "frame": _raw(bytes((1, 0x86, 1, 5, 0, 0, 0, 0, 4))),
+        },
+        {
+            "name": "imu_telemetry_vs_length",
+            "code": "BAD_LENGTH",
+            "frame": _raw(bytes((1, 0x86, 1, 6, 0, 0, 0, 0, 1, 0))),
+        },
         {"name": "too_long", "code": "FRAME_TOO_LONG", "frame": "11" * 120 + "00"},
     ]
 

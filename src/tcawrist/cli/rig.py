@@ -13,7 +13,7 @@ from typing import Annotated, Any
 
 import typer
 
-__all__ = ["register", "make_app", "parse_channels"]
+__all__ = ["register", "make_app", "parse_channels", "parse_fan_channels", "parse_fan_duty"]
 
 EXIT_FAULT = 1
 EXIT_USAGE = 2
@@ -30,6 +30,9 @@ IMU_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600)
 SPEED_TOLERANCE = 0.3
 #: Host wall time over which the device clock's rate is measured before a run (s).
 SPEED_PROBE_S = 0.6
+#: Fan channels by placement when --fan-channels is not given (Timer 3: D5, D2, D3).
+DEFAULT_FAN_CHANNELS = {"per_tca": (3, 4, 5), "shared": (3,)}
+FAN_MAX_RPM_RANGE = (100.0, 60000.0)
 
 
 def _in(name: str, value: float, lo: float, hi: float, unit: str = "") -> None:
@@ -82,7 +85,42 @@ def parse_channels(text: str) -> tuple[int, int, int]:
     return ch  # type: ignore[return-value]
 
 
-def _link_config(params_name: str, channels: str, duty_cap: float, boot_wait: float) -> Any:
+def parse_fan_channels(text: str, count: int | None = None) -> tuple[int, ...]:
+    """``"3,4,5"`` -> ``(3, 4, 5)``: the firmware channels of fan 1, 2, ... (one or three;
+    ``count``: the number the parameter set's ``[fan]`` section says)."""
+    try:
+        ch = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"--fan-channels: expected integers like 3,4,5, got {text!r}"
+                         ) from None
+    if count is not None and len(ch) != count:
+        raise ValueError(f"--fan-channels: the [fan] section has {count} fan(s) "
+                         f"({'per_tca' if count == 3 else 'shared'}), got {len(ch)} channel(s) "
+                         f"in {text!r}")
+    if len(ch) not in (1, 3):
+        raise ValueError(f"--fan-channels: one (shared) or three (one per TCA) channels, got "
+                         f"{text!r}")
+    if not all(0 <= c < 12 for c in ch):
+        raise ValueError(f"--fan-channels: channels are 0..11, got {text!r}")
+    return ch
+
+
+def parse_fan_duty(text: str, count: int) -> tuple[float, ...]:
+    """``"0.5"`` (every fan) or ``"1,0.5,0"`` (per fan) -> duties in [0, 1]."""
+    try:
+        v = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise ValueError(f"--fan-duty: expected a duty in [0, 1] or one per fan, got "
+                         f"{text!r}") from None
+    if len(v) == 1:
+        v = v * count
+    if len(v) != count or not all(math.isfinite(x) and 0 <= x <= 1 for x in v):
+        raise ValueError(f"--fan-duty: need 1 or {count} duties in [0, 1], got {text!r}")
+    return tuple(v)
+
+
+def _link_config(params_name: str, channels: str, duty_cap: float, boot_wait: float,
+                 fan_channels: tuple[int, ...] = ()) -> Any:
     from tcawrist import params
     from tcawrist.hardware.link import LinkConfig
 
@@ -92,7 +130,36 @@ def _link_config(params_name: str, channels: str, duty_cap: float, boot_wait: fl
         _fail(f"--params: {exc}")
     try:
         return p, LinkConfig.from_params(p, channels=parse_channels(channels),
-                                         duty_cap=duty_cap, boot_wait_s=boot_wait)
+                                         duty_cap=duty_cap, boot_wait_s=boot_wait,
+                                         fan_channels=fan_channels)
+    except ValueError as exc:
+        _fail(str(exc))
+
+
+def _rig_fans(model: str, fan_channels: str | None, fan_duty: str | None, tach: bool
+              ) -> tuple[tuple[int, ...], Any]:
+    """The fans of ``rig run``: their channels and :class:`FanOptions` (none without a
+    ``[fan]`` section in ``--model``)."""
+    from tcawrist import params
+    from tcawrist.hardware.rig import FanOptions
+
+    try:
+        fan = params.load(model).fan
+    except params.ParameterError:
+        return (), None  # reported by _link_config with its own message
+    if fan is None:
+        if fan_channels is not None or fan_duty is not None:
+            _fail(f"--fan-channels/--fan-duty: --model {model} has no [fan] section, which says "
+                  f"how many fans the rig has (docs/fans.md); add one or drop the fan options")
+        return (), None
+    try:
+        chans = (parse_fan_channels(fan_channels, fan.count) if fan_channels is not None
+                 else DEFAULT_FAN_CHANNELS[fan.placement.value])
+        if fan_duty is None:
+            _fail(f"--fan-duty: --model {model} has {fan.count} fan(s); the controllers "
+                  f"command the heaters only, so give the fans' duty for the run (0..1, one "
+                  f"or {fan.count} values, e.g. --fan-duty 1)")
+        return chans, FanOptions(hold=parse_fan_duty(fan_duty, fan.count), tach=tach)
     except ValueError as exc:
         _fail(str(exc))
 
@@ -158,6 +225,17 @@ def make_app() -> typer.Typer:
             "firmware's default, key=value (c_min_J_per_K, lambda_min_W_per_K, ...), as a "
             "firmware built with -DTHERM_... for a measured rig; repeat for several.")
         ] = [],  # noqa: B006
+        fan_channels: Annotated[str | None, typer.Option(
+            "--fan-channels", help="Channels with a 4-pin fan wired, in the order of the TCAs "
+            "they cool: three (one per TCA, e.g. 3,4,5) or one (shared); the fan model is "
+            "--params' [fan] section or its defaults.")] = None,
+        fan_max_rpm: Annotated[float, typer.Option(
+            "--fan-max-rpm", help="Tachometer reading of a fan at full speed (rpm).")] = 3000.0,
+        fan_stall_after: Annotated[float | None, typer.Option(
+            "--fan-stall-after", help="A fan stalls after this many emulated s (no airflow, "
+            "tach 0).")] = None,
+        fan_stall: Annotated[int, typer.Option(
+            "--fan-stall", help="Which fan stalls (1 = the first of --fan-channels).")] = 1,
     ) -> None:
         """Serve the firmware protocol on a pseudo-terminal with the digital twin behind it.
 
@@ -179,6 +257,17 @@ def make_app() -> typer.Typer:
                         ("--base-tilt-deg", base_tilt)):
             _in(name, v, -360.0, 360.0, " deg")
         _in("--imu-noise-deg", imu_noise, 0.0, 90.0, " deg")
+        _in("--fan-max-rpm", fan_max_rpm, *FAN_MAX_RPM_RANGE, " rpm")
+        if fan_stall_after is not None:
+            _in("--fan-stall-after", fan_stall_after, 0.0, 1e6, " (emulated s)")
+        try:
+            fans = parse_fan_channels(fan_channels) if fan_channels is not None else ()
+        except ValueError as exc:
+            _fail(str(exc))
+        if fan_stall_after is not None and not fans:
+            _fail("--fan-stall-after: needs --fan-channels (the fans that can stall)")
+        if fans and not 1 <= fan_stall <= len(fans):
+            _fail(f"--fan-stall: a fan of --fan-channels, 1..{len(fans)}, got {fan_stall}")
         if not 0 <= protocol_version <= 255:
             _fail(f"--protocol-version: must be in 0..255, got {protocol_version}")
         try:
@@ -207,7 +296,9 @@ def make_app() -> typer.Typer:
                 protocol_version=protocol_version, mount_yaw_deg=mount_yaw,
                 base_heading_deg=heading, base_tilt_deg=base_tilt, imu_noise_deg=imu_noise,
                 settle_s=settle, imu_pty=imu_pty, seed=seed,
-                trace_path=str(trace) if trace else None)
+                trace_path=str(trace) if trace else None, fan_channels=fans,
+                fan_max_rpm=fan_max_rpm, fan_stall_after_s=fan_stall_after,
+                fan_stall_index=fan_stall - 1 if fans else 0)
         except ValueError as exc:
             _fail(str(exc))
         try:
@@ -390,6 +481,16 @@ def make_app() -> typer.Typer:
             "--therm", help="A worst case the firmware's thermal limit was built with, other "
             "than its default (key=value as for 'rig emulate --therm'): the host caps each "
             "channel to keep the device's bound below its cut.")] = [],  # noqa: B006
+        fan_channels: Annotated[str | None, typer.Option(
+            "--fan-channels", help="Channels of fan 1, 2, 3 (--model's [fan] section says how "
+            "many; default 3,4,5 per TCA, 3 shared).")] = None,
+        fan_duty: Annotated[str | None, typer.Option(
+            "--fan-duty", help="The fans' duty for the run, 0..1 (one value or one per fan); "
+            "needed with a [fan] section.")] = None,
+        fan_tach: Annotated[bool, typer.Option(
+            "--fan-tach/--no-fan-tach", help="The fans' tachometers are wired: a fan that "
+            "reads no rpm at duty >= 0.3 for 2 s counts as stalled (duty 0 in the log).")
+        ] = True,
     ) -> None:
         """Run a controller on the rig; write a crash-safe CSV log, metrics JSON and PNG."""
         import json
@@ -406,7 +507,7 @@ def make_app() -> typer.Typer:
         from tcawrist.hardware.link import N100Reader, RigError, RigLink
         from tcawrist.hardware.orientation import Calibration, CalibrationError
         from tcawrist.hardware.rig import RigPlant
-        from tcawrist.hardware.runlog import RunLog, RunLogExistsError
+        from tcawrist.hardware.runlog import RunLog, RunLogExistsError, rig_columns
         from tcawrist.hardware.therm import check_therm
 
         try:
@@ -468,7 +569,8 @@ def make_app() -> typer.Typer:
                               inputs=inputs)
         except OutputError as exc:
             _fail(str(exc))
-        mp, cfg = _link_config(model, channels, duty_cap, boot_wait)
+        fan_chans, fan_opts = _rig_fans(model, fan_channels, fan_duty, fan_tach)
+        mp, cfg = _link_config(model, channels, duty_cap, boot_wait, fan_chans)
         console = Console(stderr=True)
         if cal is None:
             console.print("[yellow]warning[/]: no --calibration: the IMU's raw orientation is "
@@ -500,12 +602,15 @@ def make_app() -> typer.Typer:
                     imu.open()
                 plant = RigPlant(link, cal, dt, time_scale=speed, stale_s=stale_ms / 1e3,
                                  reconnect_s=reconnect, imu=imu, model=cmodel,
-                                 device_bound=device_bound)
+                                 device_bound=device_bound, fans=fan_opts)
                 meta = {"port": port, "imu_port": imu_port, "controller": controller,
                         "trajectory": trajectory, "options": opts, "rate_Hz": rate,
                         "duration_s": dur, "model_params": mp.name, "firmware": fw,
                         "calibration": str(calibration) if calibration else None,
                         "time_scale": speed, "device_clock_ratio": clock}
+                if fan_chans:
+                    meta["fan_channels"] = list(fan_chans)
+                    meta["fan_duty"] = list(fan_opts.hold)
                 memory = ThermalMemory(thermal_memory or _memory_path(port))
                 extra: list[Any] = []
                 if live_view:
@@ -517,7 +622,9 @@ def make_app() -> typer.Typer:
                     extra.append(LiveWindow(t_max_C=mp.supply.max_temperature_C,
                                             title=f"tcawrist rig run: {log_path.name}"))
                 try:
-                    log_cm = RunLog(log_path, meta=meta)
+                    log_cm = RunLog(log_path, columns=rig_columns(
+                        plant.spec.n_modules, plant.spec.n_channels, plant.telemetry_columns),
+                        meta=meta)
                 except RunLogExistsError as exc:
                     _fail(str(exc))
                 with log_cm as log, \

@@ -25,6 +25,16 @@ and reappear on a new pty (with ``link_path``, a stable symlink like
 A JSON-lines trace (``trace_path``) records every host frame received and the duties
 applied after it, for tests to check what the device was last told.
 
+Fans (``docs/hardware.md``, fans): ``fan_channels`` are the channels with a 4-pin fan
+wired through the open-drain buffer, in the order of the TCAs they cool (three: one per
+TCA; one: shared). A fan's command is its SET_FANS duty while the host configured its
+channel as a fan, else ``1 - duty`` of the channel's heater output (an idle pin is low: the
+fan runs at full speed, as on the rig). The fan speed follows the command with the spin-up
+lag of :class:`~tcawrist.model.fan.FanModel` (the twin's ``[fan]`` section, or its defaults),
+raises the TCA's conductance to ``lambda (1 + g_max s^m)`` and reads on the tachometer as
+``s * fan_max_rpm`` over the firmware's 500 ms window. ``fan_stall_after_s`` stalls one fan
+(speed and tach zero whatever its command).
+
 The device-side thermal limit of the firmware (``firmware/src/therm.[ch]``,
 ``docs/hardware.md`` §5) is modelled by :class:`ThermalBound` with the same compiled-in
 worst cases (:data:`THERM`, the defaults of ``firmware/src/config.h``): per channel an
@@ -70,9 +80,13 @@ from tcawrist.hardware.therm import (
 __all__ = ["EmulatorConfig", "FirmwareState", "Emulator", "EmulatorProcess", "ThermalBound",
            "THERM", "TWIN_THERM", "PWM_TOP", "therm_args", "serve"]
 
-FIRMWARE_VERSION = (0, 1, 0)
+FIRMWARE_VERSION = (0, 3, 0)
 N_CHANNELS = 12
 HARD_DUTY_CAP = 52428
+#: Channels the firmware lets the host make fans (``config.h`` ``FAN_ALLOWED_MASK``).
+FAN_ALLOWED_MASK = 0x0638
+#: The firmware's tachometer window (``TACH_WINDOW_MS``), in 10 ms ticks.
+TACH_WINDOW_TICKS = 50
 IMU_STALE_MS = 100
 TICK_S = 0.01
 #: Ticks processed in one go before emulated time is made to slip (CPU overload).
@@ -142,6 +156,14 @@ class EmulatorConfig:
     therm
         Worst cases of the device thermal bound that differ from the firmware's defaults
         (:data:`THERM` keys), as a firmware built with ``-DTHERM_...`` for a measured rig.
+    fan_channels
+        Channels with a fan wired, in the order of the TCAs they cool: three (one per TCA)
+        or one (shared); empty: no fans.
+    fan_max_rpm
+        Tachometer reading of a fan at full speed (rpm).
+    fan_stall_after_s, fan_stall_index
+        From this emulated time on, fan ``fan_stall_index`` (0-based, in ``fan_channels``
+        order) is stalled: no airflow, tach 0 (None: never).
     """
 
     speed: float = 1.0
@@ -174,8 +196,30 @@ class EmulatorConfig:
     seed: int = 0
     trace_path: str | None = None
     therm: tuple[tuple[str, float], ...] = ()
+    fan_channels: tuple[int, ...] = ()
+    fan_max_rpm: float = 3000.0
+    fan_stall_after_s: float | None = None
+    fan_stall_index: int = 0
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "fan_channels", tuple(int(c) for c in self.fan_channels))
+        fc = self.fan_channels
+        if fc:
+            if len(fc) not in (1, 3) or len(set(fc)) != len(fc):
+                raise ValueError(f"EmulatorConfig.fan_channels: one (shared) or three (one per "
+                                 f"TCA) distinct channels, got {fc}")
+            bad = [c for c in fc if not 0 <= c < self.n_channels or c in self.channels]
+            if bad:
+                raise ValueError(f"EmulatorConfig.fan_channels: {bad} is a TCA channel or "
+                                 f"outside 0..{self.n_channels - 1}")
+        if not (math.isfinite(self.fan_max_rpm) and 0 < self.fan_max_rpm <= 60000):
+            raise ValueError(f"EmulatorConfig.fan_max_rpm must be in (0, 60000], got "
+                             f"{self.fan_max_rpm}")
+        if self.fan_stall_after_s is not None and not fc:
+            raise ValueError("EmulatorConfig.fan_stall_after_s: no fan_channels to stall")
+        if fc and not 0 <= self.fan_stall_index < len(fc):
+            raise ValueError(f"EmulatorConfig.fan_stall_index must be in 0..{len(fc) - 1}, "
+                             f"got {self.fan_stall_index}")
         object.__setattr__(self, "therm", tuple(check_therm(
             {str(k): v for k, v in self.therm}, "EmulatorConfig.therm").items()))
         if not (math.isfinite(self.speed) and 0 < self.speed <= 100):
@@ -210,16 +254,87 @@ class FirmwareState:
     last_rx_seq: int = 0
     rx_rejected: int = 0
     reset_cause: int = int(proto.ResetCause.POWER_ON)
+    fan_mask: int = 0
+    n_imus: int = 1
 
     def __post_init__(self) -> None:
         self.duties = [0] * self.n_channels
         self.caps = [self.hard_cap] * self.n_channels
         self.peak = [0] * self.n_channels  # highest duty of the current thermal step
+        self.fan_duties = [proto.DUTY_FULL_SCALE] * self.n_channels
+
+    def is_fan(self, ch: int) -> bool:
+        """Whether channel ``ch`` is configured as a fan."""
+        return bool(self.fan_mask >> ch & 1)
+
+    def fan_channels(self) -> list[int]:
+        """The configured fan channels, ascending."""
+        return [c for c in range(self.n_channels) if self.is_fan(c)]
+
+    def heater_cap(self, ch: int) -> int:
+        """The cap of heater channel ``ch``: 0 for a fan and for its timer's other channels."""
+        groups = {c // 3 for c in self.fan_channels()}
+        return 0 if ch // 3 in groups else self.caps[ch]
 
     def zero(self) -> None:
-        """All outputs off, watchdog disarmed."""
+        """Heaters off, fans at full speed, watchdog disarmed."""
         self.duties = [0] * self.n_channels
+        self.fan_duties = [proto.DUTY_FULL_SCALE] * self.n_channels
         self.armed = False
+
+
+class _WristTwin:
+    """The digital twin of one wrist behind the emulated firmware, with fan cooling.
+
+    The same stepper and IMU model as :class:`~tcawrist.sim.SimulatedPlant` (bit for bit
+    without fans) on the heater-only model of ``params``; the fans of the emulated rig
+    raise channel ``i``'s conductance from ``lambda_i (1 + kappa dT)`` to ``(1 + g_i)`` times
+    that (:class:`~tcawrist.model.fan.FanModel`), entered as the extra loss ``g_i lambda_i
+    (1 + kappa dT) dT`` held over the 10 ms tick at its starting temperature (the tick is
+    1/1800 of the calibrated twin's time constant).
+    """
+
+    def __init__(self, params: Any, imu_noise_deg: float, seed: int) -> None:
+        from tcawrist.model import WristModel
+        from tcawrist.model.thermal import thermal_constants
+        from tcawrist.sim.integrators import IntervalIntegrator
+        from tcawrist.sim.sensors import ImuModel, ImuSensor
+
+        # the fans are the emulator's (their commands come over the protocol)
+        self.model = WristModel(dataclasses.replace(params, fan=None))
+        self.p_max = float(params.max_power_W)
+        # 5 RK4 substeps of 2 ms: within 3e-5 deg of 20 substeps on a 30 s heating
+        # sequence, at 70 % of the CPU time (the emulator must keep up at --speed > 1)
+        self._stepper = IntervalIntegrator(self.model, TICK_S, "rk4", RK4_SUBSTEPS).stepper()
+        self._sensor = ImuSensor(ImuModel(noise_deg=imu_noise_deg), seed)
+        self._seed = seed
+        lam, _, amb = thermal_constants(params)
+        self._lam, self._amb = lam, amb
+        self._kappa = float(params.twin.convection_per_K)
+
+    def reset(self) -> np.ndarray:
+        """Straight at rest, ambient; the first IMU reading."""
+        self._stepper.reset(self.model.to_internal(self.model.rest_state()))
+        self._sensor.reset(self._seed)
+        return self._measure()
+
+    def _measure(self) -> np.ndarray:
+        x = self._stepper.x
+        return np.array(self._sensor.measure(float(x[0]), float(x[1])))
+
+    @property
+    def temperatures(self) -> np.ndarray:
+        """True TCA temperatures (°C)."""
+        return self._stepper.x[4:7].copy()
+
+    def step(self, powers_W: np.ndarray, multiplier: np.ndarray | None = None) -> np.ndarray:
+        """One tick under the heater powers (W) and conductance multipliers; the pose."""
+        u = np.minimum(np.maximum(np.asarray(powers_W, float), 0.0), self.p_max)
+        if multiplier is not None:
+            dT = self._stepper.x[4:7] - self._amb
+            u = u - self._lam * (1.0 + self._kappa * dT) * (multiplier - 1.0) * dT
+        self._stepper.advance(u)
+        return self._measure()
 
 
 class Emulator:
@@ -234,23 +349,34 @@ class Emulator:
     """
 
     def __init__(self, config: EmulatorConfig, out: TextIO | None = None) -> None:
-        from tcawrist.model import WristModel
-        from tcawrist.params import load
-        from tcawrist.sim import ImuModel, SimulatedPlant
+        from tcawrist.model.fan import FanModel
+        from tcawrist.params import FanParams, FanPlacement, load
 
         self.cfg = config
         self.out = out or sys.stdout
         self.params = load(config.params)
         self.p_max = self.params.max_power_W
-        # 5 RK4 substeps of 2 ms: within 3e-5 deg of 20 substeps on a 30 s heating
-        # sequence, at 70 % of the CPU time (the emulator must keep up at --speed > 1)
-        self.plant = SimulatedPlant(WristModel(self.params), dt=TICK_S, method="rk4",
-                                    substeps=RK4_SUBSTEPS,
-                                    imu=ImuModel(noise_deg=config.imu_noise_deg),
-                                    seed=config.seed)
+        self.plant = _WristTwin(self.params, config.imu_noise_deg, config.seed)
         self.pose = self.plant.reset()
+        #: the fans wired to the emulated rig (None: none)
+        self.fan: FanModel | None = None
+        if config.fan_channels:
+            placement = (FanPlacement.PER_TCA if len(config.fan_channels) == 3
+                         else FanPlacement.SHARED)
+            fp = self.params.fan
+            if fp is None:
+                fp = FanParams(placement=placement)
+            elif fp.count != len(config.fan_channels):
+                raise ValueError(f"fan_channels: {len(config.fan_channels)} fan(s), but the "
+                                 f"[fan] section of {config.params} has {fp.count} "
+                                 f"({fp.placement.value})")
+            self.fan = FanModel.of(fp)
+        self.fan_speed = np.zeros(len(config.fan_channels))
+        self._speed_sum = np.zeros(len(config.fan_channels))
+        self._speed_ticks = 0
+        self.fan_rpm = [0] * len(config.fan_channels)
         for _ in range(int(round(config.settle_s / TICK_S))):
-            self.pose = self.plant.step(np.zeros(3))
+            self.pose = self.plant.step(np.zeros(3), self._fan_multiplier(0.0))
         self.rng = np.random.default_rng(config.seed)
         self.q_base = quat_mul(
             quat_from_axis_angle((0, 0, 1), math.radians(config.base_heading_deg)),
@@ -276,6 +402,51 @@ class Emulator:
         self._t_emu = 0.0
         self.imu_master: int | None = None
         self.imu_path: str | None = None
+
+    # ------------------------------------------------------------------ fans
+    def _fan_commands(self) -> np.ndarray:
+        """Command of each wired fan (0..1): its SET_FANS duty where the host configured
+        its channel as a fan, else ``1 - duty`` of the heater output driving its buffer (an
+        idle pin is low: full speed; in reset every pin floats: full speed)."""
+        fw = getattr(self, "fw", None)
+        v = np.ones(len(self.cfg.fan_channels))
+        if fw is None or self.booting_until is not None:
+            return v
+        for k, ch in enumerate(self.cfg.fan_channels):
+            if fw.is_fan(ch):
+                v[k] = fw.fan_duties[ch] / proto.DUTY_FULL_SCALE
+            else:
+                v[k] = 1.0 - fw.duties[ch] / proto.DUTY_FULL_SCALE
+        return v
+
+    def _fan_stalled(self, t_emu: float) -> bool:
+        c = self.cfg
+        return c.fan_stall_after_s is not None and t_emu >= c.fan_stall_after_s
+
+    def _fan_multiplier(self, t_emu: float) -> np.ndarray | None:
+        """Advance the fan speeds over one tick; the TCAs' conductance multipliers."""
+        if self.fan is None:
+            return None
+        s_next, s_mean = self.fan.speed_step(self.fan_speed, self._fan_commands(), TICK_S)
+        if self._fan_stalled(t_emu):
+            s_next[self.cfg.fan_stall_index] = s_mean[self.cfg.fan_stall_index] = 0.0
+        self.fan_speed = s_next
+        self._speed_sum += s_mean
+        self._speed_ticks += 1
+        if self._speed_ticks >= TACH_WINDOW_TICKS:
+            mean = self._speed_sum / self._speed_ticks
+            self.fan_rpm = [int(round(min(float(m), 1.0) * self.cfg.fan_max_rpm)) for m in mean]
+            self._speed_sum[:] = 0.0
+            self._speed_ticks = 0
+        return self.fan.multiplier(self.fan.channels(s_mean))
+
+    def _fan_telemetry(self, now_ms: int) -> proto.FanTelemetry:
+        fw = self.fw
+        chans = fw.fan_channels()
+        wired = {ch: k for k, ch in enumerate(self.cfg.fan_channels)}
+        return proto.FanTelemetry(
+            time_ms=now_ms, fan_mask=fw.fan_mask, duties=tuple(fw.fan_duties[c] for c in chans),
+            rpm=tuple(min(self.fan_rpm[wired[c]], 0xFFFF) if c in wired else 0 for c in chans))
 
     # ------------------------------------------------------------------ plumbing
     def _new_bound(self) -> ThermalBound:
@@ -450,14 +621,35 @@ class Emulator:
             else:
                 for i in range(fw.n_channels):
                     want = msg.duties[i] if i < len(msg.duties) else 0
-                    if want > fw.caps[i]:
-                        want = fw.caps[i]
+                    if fw.is_fan(i):  # SET_FANS drives a fan channel
+                        if want:
+                            fw.faults |= int(proto.FaultFlag.DUTY_CAPPED)
+                        continue
+                    if want > fw.heater_cap(i):
+                        want = fw.heater_cap(i)
                         fw.faults |= int(proto.FaultFlag.DUTY_CAPPED)
                     if self.therm.held & (1 << i) and want:
                         want = 0  # thermally cut: zero until the bound has cooled
                         fw.faults |= int(proto.FaultFlag.THERMAL_LIMIT)
                     fw.duties[i] = want
                     fw.peak[i] = max(fw.peak[i], want)
+                fw.armed = True
+                fw.last_cmd_ms = now_ms
+        elif isinstance(msg, proto.Configure):
+            if msg.fan_mask & ~FAN_ALLOWED_MASK or not 1 <= msg.n_imus <= 1:
+                self._nak(msg, proto.NakCode.BAD_VALUE, t_emu)
+            else:
+                fw.zero()
+                fw.fan_mask = msg.fan_mask
+                fw.n_imus = msg.n_imus
+                self._send(proto.Ack(acked_seq=msg.seq, acked_type=int(msg.TYPE)), t_emu)
+        elif isinstance(msg, proto.SetFans):
+            chans = fw.fan_channels()
+            if len(msg.duties) != len(chans):
+                self._nak(msg, proto.NakCode.BAD_CHANNEL_COUNT, t_emu)
+            else:
+                for ch, d in zip(chans, msg.duties, strict=True):
+                    fw.fan_duties[ch] = d
                 fw.armed = True
                 fw.last_cmd_ms = now_ms
         elif isinstance(msg, proto.Heartbeat):
@@ -475,22 +667,27 @@ class Emulator:
             else:
                 for i, c in enumerate(msg.duties):
                     fw.caps[i] = min(c, fw.hard_cap)
-                    fw.duties[i] = min(fw.duties[i], fw.caps[i])
+                    fw.duties[i] = min(fw.duties[i], fw.heater_cap(i))
                 self._send(proto.Ack(acked_seq=msg.seq, acked_type=int(msg.TYPE)), t_emu)
         else:  # device -> host type received
             fw.zero()
             fw.faults |= int(proto.FaultFlag.PROTOCOL_ERROR)
             self._send(proto.Nak(nak_seq=msg.seq, nak_type=int(msg.TYPE),
                                  code=int(proto.NakCode.UNKNOWN_TYPE)), t_emu)
-        self._trace_event(rx=msg.TYPE.name, seq=msg.seq,
-                          req=list(getattr(msg, "duties", ())) or None,
-                          duties=list(fw.duties))
+        ev: dict[str, Any] = {"rx": msg.TYPE.name, "seq": msg.seq,
+                              "req": list(getattr(msg, "duties", ())) or None,
+                              "duties": list(fw.duties)}
+        if fw.fan_mask:
+            ev["fans"] = [fw.fan_duties[c] for c in fw.fan_channels()]
+        self._trace_event(**ev)
 
-    def _nak_count(self, msg: Any, t_emu: float) -> None:
+    def _nak(self, msg: Any, code: proto.NakCode, t_emu: float) -> None:
         self.fw.zero()
         self.fw.faults |= int(proto.FaultFlag.PROTOCOL_ERROR)
-        self._send(proto.Nak(nak_seq=msg.seq, nak_type=int(msg.TYPE),
-                             code=int(proto.NakCode.BAD_CHANNEL_COUNT)), t_emu)
+        self._send(proto.Nak(nak_seq=msg.seq, nak_type=int(msg.TYPE), code=int(code)), t_emu)
+
+    def _nak_count(self, msg: Any, t_emu: float) -> None:
+        self._nak(msg, proto.NakCode.BAD_CHANNEL_COUNT, t_emu)
 
     def _receive(self, data: bytes, t_emu: float) -> None:
         if self.booting_until is not None:
@@ -541,7 +738,7 @@ class Emulator:
                     duties=list(fw.duties))
         fw.peak = list(fw.duties)
         u = np.array([fw.duties[ch] for ch in c.channels], float) / proto.DUTY_FULL_SCALE
-        self.pose = self.plant.step(u * self.p_max)
+        self.pose = self.plant.step(u * self.p_max, self._fan_multiplier(t_emu))
         self.stats["ticks"] += 1
         stalled = c.imu_stall_after_s is not None and t_emu >= c.imu_stall_after_s
         if not stalled:
@@ -568,6 +765,8 @@ class Emulator:
                 quaternion=(1.0, 0.0, 0.0, 0.0) if c.imu_pty else self.imu_q,
                 euler=(0.0, 0.0, 0.0) if c.imu_pty else self.imu_euler,
                 duties=tuple(fw.duties), seq=fw.tx_seq), t_emu)
+            if fw.fan_mask:
+                self._send(self._fan_telemetry(now_ms), t_emu)
 
     # ------------------------------------------------------------------ main loop
     def _poll_connection(self, t_emu: float) -> bool:

@@ -60,6 +60,8 @@ __all__ = [
     "DeviceThermalLimitError",
     "LinkConfig",
     "LinkStats",
+    "FAN_CHANNELS_ALLOWED",
+    "check_fan_channels",
     "RigLink",
     "open_serial",
     "available_ports",
@@ -69,9 +71,11 @@ __all__ = [
 HOST_BAUD = 250_000
 #: Message types only the host sends: received back, they are an echo.
 _HOST_TYPES = (proto.Hello, proto.Heartbeat, proto.Stop, proto.ClearFaults, proto.SetPowers,
-               proto.SetCaps)
+               proto.SetCaps, proto.Configure, proto.SetFans)
 #: Channels the Mega firmware has (``firmware/src/config.h``).
 N_CHANNELS = 12
+#: Channels the firmware lets the host make fans (``config.h`` ``FAN_ALLOWED_MASK``).
+FAN_CHANNELS_ALLOWED = (3, 4, 5, 9, 10)
 
 
 class RigError(RuntimeError):
@@ -161,6 +165,31 @@ def open_serial(port: str, baudrate: int, exclusive: bool = True, timeout: float
         raise RigError(f"{what} port {port}: cannot open: {text}") from None
 
 
+def check_fan_channels(fans: Sequence[int], heaters: Sequence[int]) -> None:
+    """Fan channels are distinct, allowed by the firmware and share no timer with a heater.
+
+    Raises
+    ------
+    ValueError
+        Naming the channel and the rule.
+    """
+    fans = tuple(fans)
+    if len(set(fans)) != len(fans):
+        raise ValueError(f"fan channels: must be distinct, got {fans}")
+    bad = [c for c in fans if c not in FAN_CHANNELS_ALLOWED]
+    if bad:
+        raise ValueError(f"fan channels: {bad[0]} cannot drive a fan; the firmware allows "
+                         f"channels {', '.join(map(str, FAN_CHANNELS_ALLOWED))} "
+                         f"(FAN_ALLOWED_MASK, docs/hardware.md)")
+    for c in fans:
+        mates = [h for h in heaters if h // 3 == c // 3]
+        if mates:
+            g = 3 * (c // 3)
+            raise ValueError(f"fan channel {c} shares its timer with TCA channel {mates[0]}: a "
+                             f"fan runs its timer (channels {g}-{g + 2}) at 25 kHz, so no TCA "
+                             f"may be on it")
+
+
 @dataclass(frozen=True)
 class LinkConfig:
     """Host-side link settings.
@@ -186,6 +215,11 @@ class LinkConfig:
         Wait for an ACK of STOP/CLEAR_FAULTS/SET_CAPS and resend attempts.
     exclusive
         Lock the port against other processes.
+    fan_channels
+        Firmware channel driving fan 1, 2, ... (``docs/hardware.md``, fans): three, one per
+        TCA, or one shared; empty: no fans (the firmware is then never sent CONFIGURE, and
+        a firmware older than 0.3.0 works as before). A fan takes its whole timer: no TCA
+        channel may share it.
     """
 
     baudrate: int = HOST_BAUD
@@ -199,9 +233,11 @@ class LinkConfig:
     ack_timeout_s: float = 0.25
     ack_retries: int = 3
     exclusive: bool = True
+    fan_channels: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
+        object.__setattr__(self, "fan_channels", tuple(int(c) for c in self.fan_channels))
         object.__setattr__(self, "resistance_ohm", tuple(float(r) for r in self.resistance_ohm))
         if len(self.channels) != 3 or len(set(self.channels)) != 3:
             raise ValueError(f"LinkConfig.channels: need 3 distinct channels, got "
@@ -221,6 +257,12 @@ class LinkConfig:
         for name in ("boot_wait_s", "hello_interval_s", "hello_timeout_s", "ack_timeout_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"LinkConfig.{name} must be >= 0 s")
+        check_fan_channels(self.fan_channels, self.channels)
+
+    @property
+    def fan_mask(self) -> int:
+        """The fan channels as CONFIGURE's bit mask."""
+        return sum(1 << c for c in self.fan_channels)
 
     @classmethod
     def from_params(cls, params: Any, **overrides: Any) -> LinkConfig:
@@ -311,6 +353,8 @@ class RigLink:
         self._stop_reader = threading.Event()
         self._latest: proto.Telemetry | None = None
         self._latest_t = -math.inf
+        self._latest_fans: proto.FanTelemetry | None = None
+        self._latest_fans_t = -math.inf
         self._dev_seq: int | None = None
         self._replies: list[tuple[float, Any]] = []
         self._lost: str | None = None
@@ -341,6 +385,11 @@ class RigLink:
         """Latest TELEMETRY and its host receive time (``time.monotonic()``)."""
         with self._cond:
             return self._latest, self._latest_t
+
+    def latest_fans(self) -> tuple[proto.FanTelemetry | None, float]:
+        """Latest FAN_TELEMETRY and its host receive time (None before the first one)."""
+        with self._cond:
+            return self._latest_fans, self._latest_fans_t
 
     @property
     def thermal_limit(self) -> str | None:
@@ -414,6 +463,7 @@ class RigLink:
         self._decoder = proto.Decoder()
         self._dev_seq = None
         self._latest, self._latest_t = None, -math.inf
+        self._latest_fans, self._latest_fans_t = None, -math.inf
         self._replies.clear()
         self._bytes_rx = 0
         self._clock = []
@@ -523,6 +573,9 @@ class RigLink:
                               "run (docs/hardware.md, Device thermal limit)")
                         self.events.append((now, "device thermal limit (THERMAL_LIMIT)"))
                     continue
+                if isinstance(m, proto.FanTelemetry):
+                    self._latest_fans, self._latest_fans_t = m, now
+                    continue
                 if isinstance(m, proto.HelloReply) and self.hello is not None:
                     self.stats.reboots += 1
                     self._rebooted = True
@@ -576,6 +629,11 @@ class RigLink:
 
     def _request(self, msg: Any) -> bool:
         """Send until ACKed (``ack_retries`` attempts); False on NAK or no answer."""
+        return isinstance(self._request_reply(msg), proto.Ack)
+
+    def _request_reply(self, msg: Any) -> proto.Ack | proto.Nak | None:
+        """Send until ACKed (``ack_retries`` attempts); the ACK, else the last NAK or None."""
+        last = None
         for _ in range(max(1, self.config.ack_retries)):
             t0 = time.monotonic()
             seq = self._write(msg)
@@ -585,8 +643,9 @@ class RigLink:
                     or (isinstance(m, proto.Nak) and m.nak_seq == s)),
                 t0, self.config.ack_timeout_s)
             if isinstance(rep, proto.Ack):
-                return True
-        return False
+                return rep
+            last = rep if rep is not None else last
+        return last
 
     def set_duties(self, duties: Sequence[int]) -> None:
         """Send SET_POWERS with raw duties for channels ``0 .. len-1`` (others 0)."""
@@ -635,6 +694,35 @@ class RigLink:
         for ch, d in zip(self.config.channels, duty, strict=True):
             out[ch] = int(d)
         self.set_duties(out)
+        return cmd
+
+    def fans_to_duties(self, fractions: Any) -> tuple[tuple[int, ...], np.ndarray]:
+        """SET_FANS duties (ascending channel order) for fan commands in fan order.
+
+        Parameters
+        ----------
+        fractions
+            Duty of fan 1, 2, ... in [0, 1] (``LinkConfig.fan_channels`` order); values
+            outside are clipped, NaN runs the fan at full speed (the safe side: cooling).
+
+        Returns
+        -------
+        duties : tuple of int
+            The SET_FANS payload.
+        commanded : ndarray
+            The fractions those duties are, in fan order.
+        """
+        chans = self.config.fan_channels
+        v = np.asarray(fractions, float).reshape(len(chans))
+        v = np.where(np.isfinite(v), np.clip(v, 0.0, 1.0), 1.0)
+        d = np.rint(v * proto.DUTY_FULL_SCALE).astype(int)
+        by_ch = dict(zip(chans, d.tolist(), strict=True))
+        return tuple(by_ch[c] for c in sorted(chans)), d / proto.DUTY_FULL_SCALE
+
+    def set_fans(self, fractions: Any) -> np.ndarray:
+        """Command the fan duties (fan order, 0..1); returns the commanded fractions."""
+        duties, cmd = self.fans_to_duties(fractions)
+        self._write(proto.SetFans(duties=duties))
         return cmd
 
     def heartbeat(self) -> None:
@@ -731,17 +819,41 @@ class RigLink:
             raise HandshakeTimeoutError(f"rig port {self.port}: CLEAR_FAULTS not acknowledged")
         if not self._request(proto.SetCaps(duties=tuple(caps[:rep.n_channels]))):
             raise HandshakeTimeoutError(f"rig port {self.port}: SET_CAPS not acknowledged")
+        self._configure(rep)
         with self._cond:
             self._rebooted = False
         return rep
 
+    def _configure(self, rep: proto.HelloReply) -> None:
+        """CONFIGURE the fans (only when there are any: an older firmware works as before)."""
+        c = self.config
+        if not c.fan_channels:
+            return
+        got = self._request_reply(proto.Configure(fan_mask=c.fan_mask, n_imus=1))
+        if isinstance(got, proto.Ack):
+            return
+        fw = ".".join(map(str, rep.firmware_version))
+        if isinstance(got, proto.Nak) and got.code == proto.NakCode.UNKNOWN_TYPE:
+            why = "it has no fan support (CONFIGURE is new in 0.3.0): flash this firmware"
+        elif isinstance(got, proto.Nak):
+            code = (proto.NakCode(got.code).name if got.code in proto.NakCode._value2member_map_
+                    else str(got.code))
+            why = (f"it refuses fans on channels {', '.join(map(str, c.fan_channels))} "
+                   f"({code}): it was built with another FAN_ALLOWED_MASK")
+        else:
+            why = "no answer to CONFIGURE"
+        raise FirmwareMismatchError(f"rig port {self.port}: firmware {fw}: {why} "
+                                    f"(docs/hardware.md, fans)")
+
     def rehandshake_after_reboot(self) -> None:
-        """After an unexpected HELLO_REPLY: clear faults and restore the caps."""
+        """After an unexpected HELLO_REPLY: clear faults, restore the caps and the fans."""
         caps = [0] * N_CHANNELS
         for ch in self.config.channels:
             caps[ch] = self.cap_duty
         self.clear_faults()
         self._request(proto.SetCaps(duties=tuple(caps)))
+        if self.config.fan_channels:
+            self._request(proto.Configure(fan_mask=self.config.fan_mask, n_imus=1))
 
     def reconnect(self, timeout_s: float) -> proto.HelloReply:
         """Reopen the same port path and redo the handshake, for up to ``timeout_s``.

@@ -33,11 +33,15 @@ __all__ = [
     "PROTOCOL_VERSION",
     "Ack",
     "ClearFaults",
+    "Configure",
     "Decoder",
     "FaultFlag",
+    "FanTelemetry",
     "Heartbeat",
     "Hello",
     "HelloReply",
+    "ImuTelemetry",
+    "MAX_IMU_ENTRIES",
     "Message",
     "MsgType",
     "Nak",
@@ -45,6 +49,7 @@ __all__ = [
     "ProtocolError",
     "ResetCause",
     "SetCaps",
+    "SetFans",
     "SetPowers",
     "Stop",
     "Telemetry",
@@ -76,6 +81,9 @@ DUTY_FULL_SCALE = 0xFFFF
 """Duty value meaning 100 % on time."""
 CMD_TIMEOUT_MS_DEFAULT = 500
 """Firmware default for the software command watchdog."""
+MAX_IMU_ENTRIES = 3
+"""Largest number of IMU samples in one IMU_TELEMETRY (the Mega firmware sends at most 2:
+the IMUs on Serial2 and Serial3; the one on Serial1 is in TELEMETRY)."""
 
 
 class ProtocolError(ValueError):
@@ -103,10 +111,14 @@ class MsgType(enum.IntEnum):
     STOP = 0x04
     CLEAR_FAULTS = 0x05
     SET_CAPS = 0x06
+    CONFIGURE = 0x07
+    SET_FANS = 0x08
     HELLO_REPLY = 0x81
     ACK = 0x82
     TELEMETRY = 0x83
     NAK = 0x84
+    FAN_TELEMETRY = 0x85
+    IMU_TELEMETRY = 0x86
 
 
 class NakCode(enum.IntEnum):
@@ -382,7 +394,7 @@ class HelloReply(_Base):
 
 @dataclass(frozen=True)
 class Ack(_Base):
-    """Positive acknowledgement of STOP, CLEAR_FAULTS and SET_CAPS (device -> host)."""
+    """Positive acknowledgement of STOP, CLEAR_FAULTS, SET_CAPS and CONFIGURE (device -> host)."""
 
     TYPE: ClassVar[MsgType] = MsgType.ACK
     acked_seq: int = 0
@@ -535,6 +547,218 @@ class Telemetry(_Base):
         )
 
 
+_CONFIGURE = struct.Struct("<HB")
+
+
+@dataclass(frozen=True)
+class Configure(_Base):
+    """The session's hardware configuration (host -> device); ACKed, or NAKed with
+    ``BAD_VALUE`` when the firmware cannot do it.
+
+    Attributes
+    ----------
+    fan_mask : int
+        Channels that drive fans (bit ``i`` = channel ``i``): each is a 25 kHz PWM output
+        whose duty is set with :class:`SetFans`, not with :class:`SetPowers`; the other
+        channels of its timer are off while it is a fan (``docs/hardware.md``, fans).
+    n_imus : int
+        N100 streams the device reads and forwards (1: Serial1 only, in TELEMETRY; 2, 3:
+        also Serial2, Serial3, in :class:`ImuTelemetry`).
+
+    The device zeroes every heater and runs every fan at full speed when it applies a
+    configuration; a reset returns it to ``fan_mask = 0, n_imus = 1``.
+    """
+
+    TYPE: ClassVar[MsgType] = MsgType.CONFIGURE
+    fan_mask: int = 0
+    n_imus: int = 1
+    seq: int = 0
+
+    def pack_payload(self) -> bytes:
+        _check_u16("fan_mask", self.fan_mask)
+        _check_u8("n_imus", self.n_imus)
+        return _CONFIGURE.pack(self.fan_mask, self.n_imus)
+
+    @classmethod
+    def unpack_payload(cls, payload: bytes, seq: int) -> _Base:
+        if len(payload) != _CONFIGURE.size:
+            raise ProtocolError(
+                f"CONFIGURE payload length {len(payload)} != {_CONFIGURE.size}",
+                NakCode.BAD_LENGTH,
+            )
+        mask, n = _CONFIGURE.unpack(payload)
+        return cls(fan_mask=mask, n_imus=n, seq=seq)
+
+
+@dataclass(frozen=True)
+class SetFans(_Channels):
+    """Set the fan duties (host -> device), one per channel of the configured
+    ``fan_mask`` in ascending channel order; 65535 is full speed, 0 the fan's lowest.
+
+    The count must equal the number of fan channels (else ``BAD_CHANNEL_COUNT``). Like
+    SET_POWERS it re-arms the command watchdog; when the watchdog trips, or on any other
+    zeroing of the outputs (STOP, HELLO, a rejected frame, a reset), every fan returns to
+    full speed.
+    """
+
+    TYPE: ClassVar[MsgType] = MsgType.SET_FANS
+
+
+def _popcount(mask: int) -> int:
+    return bin(mask).count("1")
+
+
+_FAN_HEAD = struct.Struct("<IH")
+
+
+@dataclass(frozen=True)
+class FanTelemetry(_Base):
+    """Fan state (device -> host), sent after every TELEMETRY while fans are configured.
+
+    Attributes
+    ----------
+    time_ms : int
+        Device millisecond counter (the TELEMETRY it follows has the same).
+    fan_mask : int
+        The configured fan channels.
+    duties : tuple of int
+        Fan duty applied on each fan channel, ascending channel order (65535 = full).
+    rpm : tuple of int
+        Tachometer reading of each fan (revolutions per minute, 2 pulses per revolution,
+        over the last 500 ms window; 0 = no pulses: stalled or no tach wired).
+    """
+
+    TYPE: ClassVar[MsgType] = MsgType.FAN_TELEMETRY
+    time_ms: int = 0
+    fan_mask: int = 0
+    duties: tuple[int, ...] = ()
+    rpm: tuple[int, ...] = ()
+    seq: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "duties", tuple(int(d) for d in self.duties))
+        object.__setattr__(self, "rpm", tuple(int(r) for r in self.rpm))
+
+    def pack_payload(self) -> bytes:
+        if not 0 <= self.time_ms <= 0xFFFFFFFF:
+            raise ProtocolError(f"time_ms out of range: {self.time_ms}", NakCode.BAD_VALUE)
+        _check_u16("fan_mask", self.fan_mask)
+        n = _popcount(self.fan_mask)
+        if len(self.duties) != n or len(self.rpm) != n:
+            raise ProtocolError(
+                f"FAN_TELEMETRY: {len(self.duties)} duties and {len(self.rpm)} rpm values "
+                f"for {n} fan channels", NakCode.BAD_CHANNEL_COUNT)
+        for i, (d, r) in enumerate(zip(self.duties, self.rpm, strict=True)):
+            _check_u16(f"duties[{i}]", d)
+            _check_u16(f"rpm[{i}]", r)
+        pairs = [v for dr in zip(self.duties, self.rpm, strict=True) for v in dr]
+        return _FAN_HEAD.pack(self.time_ms, self.fan_mask) + struct.pack(f"<{2 * n}H", *pairs)
+
+    @classmethod
+    def unpack_payload(cls, payload: bytes, seq: int) -> _Base:
+        if len(payload) < _FAN_HEAD.size:
+            raise ProtocolError(f"FAN_TELEMETRY payload too short: {len(payload)} bytes",
+                                NakCode.BAD_LENGTH)
+        t, mask = _FAN_HEAD.unpack_from(payload)
+        n = _popcount(mask)
+        if len(payload) != _FAN_HEAD.size + 4 * n:
+            raise ProtocolError(
+                f"FAN_TELEMETRY payload length {len(payload)} != {_FAN_HEAD.size + 4 * n} "
+                f"for {n} fan channels", NakCode.BAD_LENGTH)
+        v = struct.unpack_from(f"<{2 * n}H", payload, _FAN_HEAD.size)
+        return cls(time_ms=t, fan_mask=mask, duties=v[0::2], rpm=v[1::2], seq=seq)
+
+
+_IMU_HEAD = struct.Struct("<IB")
+_IMU_ENTRY = struct.Struct("<BHq4f")
+
+
+@dataclass(frozen=True)
+class ImuTelemetry(_Base):
+    """The extra N100 streams of an arm (device -> host), sent after every TELEMETRY
+    while ``n_imus > 1`` is configured.
+
+    Attributes
+    ----------
+    time_ms : int
+        Device millisecond counter.
+    indices : tuple of int
+        IMU index of each entry (0: Serial1, which TELEMETRY carries; 1: Serial2; 2:
+        Serial3): the module it sits on, counted from the mount.
+    ages_ms : tuple of int
+        Milliseconds since that IMU's last valid AHRS frame (65535 = never).
+    timestamps_us : tuple of int
+        N100 timestamp of that frame (int64, microseconds).
+    quaternions : tuple of (w, x, y, z)
+        Orientation of each IMU.
+    """
+
+    TYPE: ClassVar[MsgType] = MsgType.IMU_TELEMETRY
+    time_ms: int = 0
+    indices: tuple[int, ...] = ()
+    ages_ms: tuple[int, ...] = ()
+    timestamps_us: tuple[int, ...] = ()
+    quaternions: tuple[tuple[float, float, float, float], ...] = ()
+    seq: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "indices", tuple(int(i) for i in self.indices))
+        object.__setattr__(self, "ages_ms", tuple(int(a) for a in self.ages_ms))
+        object.__setattr__(self, "timestamps_us", tuple(int(t) for t in self.timestamps_us))
+        object.__setattr__(self, "quaternions", tuple(tuple(float(v) for v in q)
+                                                      for q in self.quaternions))
+
+    def pack_payload(self) -> bytes:
+        if not 0 <= self.time_ms <= 0xFFFFFFFF:
+            raise ProtocolError(f"time_ms out of range: {self.time_ms}", NakCode.BAD_VALUE)
+        n = len(self.indices)
+        if n > MAX_IMU_ENTRIES:
+            raise ProtocolError(f"too many IMUs in IMU_TELEMETRY: {n} > {MAX_IMU_ENTRIES}",
+                                NakCode.BAD_CHANNEL_COUNT)
+        if not (len(self.ages_ms) == len(self.timestamps_us) == len(self.quaternions) == n):
+            raise ProtocolError(
+                f"IMU_TELEMETRY: {n} indices, {len(self.ages_ms)} ages, "
+                f"{len(self.timestamps_us)} timestamps, {len(self.quaternions)} quaternions",
+                NakCode.BAD_VALUE)
+        out = bytearray(_IMU_HEAD.pack(self.time_ms, n))
+        for i, (idx, age, ts, q) in enumerate(zip(self.indices, self.ages_ms,
+                                                   self.timestamps_us, self.quaternions,
+                                                   strict=True)):
+            _check_u8(f"indices[{i}]", idx)
+            _check_u16(f"ages_ms[{i}]", age)
+            if not -(2**63) <= ts < 2**63:
+                raise ProtocolError(f"timestamps_us[{i}] out of int64 range: {ts}",
+                                    NakCode.BAD_VALUE)
+            if len(q) != 4:
+                raise ProtocolError(f"quaternions[{i}] needs 4 values, got {len(q)}",
+                                    NakCode.BAD_VALUE)
+            try:
+                out += _IMU_ENTRY.pack(idx, age, ts, *q)
+            except OverflowError as exc:
+                raise ProtocolError(f"IMU_TELEMETRY float out of float32 range: {exc}",
+                                    NakCode.BAD_VALUE) from exc
+        return bytes(out)
+
+    @classmethod
+    def unpack_payload(cls, payload: bytes, seq: int) -> _Base:
+        if len(payload) < _IMU_HEAD.size:
+            raise ProtocolError(f"IMU_TELEMETRY payload too short: {len(payload)} bytes",
+                                NakCode.BAD_LENGTH)
+        t, n = _IMU_HEAD.unpack_from(payload)
+        if n > MAX_IMU_ENTRIES:
+            raise ProtocolError(f"too many IMUs in IMU_TELEMETRY: {n} > {MAX_IMU_ENTRIES}",
+                                NakCode.BAD_CHANNEL_COUNT)
+        if len(payload) != _IMU_HEAD.size + n * _IMU_ENTRY.size:
+            raise ProtocolError(
+                f"IMU_TELEMETRY payload length {len(payload)} != "
+                f"{_IMU_HEAD.size + n * _IMU_ENTRY.size} for {n} IMUs", NakCode.BAD_LENGTH)
+        rows = [_IMU_ENTRY.unpack_from(payload, _IMU_HEAD.size + k * _IMU_ENTRY.size)
+                for k in range(n)]
+        return cls(time_ms=t, indices=tuple(r[0] for r in rows),
+                   ages_ms=tuple(r[1] for r in rows), timestamps_us=tuple(r[2] for r in rows),
+                   quaternions=tuple(tuple(r[3:7]) for r in rows), seq=seq)
+
+
 Message: TypeAlias = (
     Hello
     | SetPowers
@@ -542,10 +766,14 @@ Message: TypeAlias = (
     | Stop
     | ClearFaults
     | SetCaps
+    | Configure
+    | SetFans
     | HelloReply
     | Ack
     | Telemetry
     | Nak
+    | FanTelemetry
+    | ImuTelemetry
 )
 """Union of all message dataclasses."""
 
@@ -558,10 +786,14 @@ _BY_TYPE: dict[int, type[_Base]] = {
         Stop,
         ClearFaults,
         SetCaps,
+        Configure,
+        SetFans,
         HelloReply,
         Ack,
         Telemetry,
         Nak,
+        FanTelemetry,
+        ImuTelemetry,
     )
 }
 _VERSIONLESS = frozenset({MsgType.HELLO, MsgType.HELLO_REPLY})

@@ -13,6 +13,15 @@ also sends STOP, and the firmware's 500 ms command watchdog is the last line of 
 Time scaling: against the emulator running ``speed`` times faster than real time, pass
 ``time_scale=speed``: the wall-clock period is ``dt / time_scale``, and device-side ages
 are in emulated time.
+
+Fans (the link's ``fan_channels``, ``docs/hardware.md``): by default they are inputs of the
+loop, the contract of :class:`~tcawrist.interfaces.PlantSpec` with ``n_fans``: the input is
+the three heater powers (W) then one duty in [0, 1] per fan, and :meth:`RigPlant.apply`
+returns the applied powers and duties. With :attr:`FanOptions.hold` the fans run at fixed
+duties instead and the loop sees three heater channels. A fan whose tachometer reads below
+:attr:`FanOptions.stall_rpm` while its duty is at least :attr:`FanOptions.stall_min_duty`
+for :attr:`FanOptions.stall_after_s` is *stalled*: its applied duty is reported as 0 (no
+airflow, the safe side for every estimate of the temperature) until it turns again.
 """
 
 from __future__ import annotations
@@ -31,6 +40,8 @@ from tcawrist.hardware.therm import HostBoundLimiter
 from tcawrist.interfaces import PlantError, PlantSpec
 
 __all__ = [
+    "FanOptions",
+    "fan_columns",
     "StaleImuError",
     "TimingStats",
     "timing_stats",
@@ -56,6 +67,48 @@ MIN_STALE_WALL_S = 0.2
 
 class StaleImuError(RigError, PlantError):
     """The IMU pose is too old to control on."""
+
+
+def fan_columns(n_fans: int) -> tuple[str, ...]:
+    """Per-period log columns of ``n_fans`` fans: the duty the device applies (0..1), the
+    tachometer (rpm) and a bit mask of the fans counted as stalled (``fans_stalled``)."""
+    if n_fans == 0:
+        return ()
+    cols = [c for k in range(n_fans) for c in (f"fan{k + 1}_duty", f"fan{k + 1}_rpm")]
+    return (*cols, "fans_stalled")
+
+
+@dataclass(frozen=True)
+class FanOptions:
+    """How a rig's fans are driven and when one counts as stalled.
+
+    Attributes
+    ----------
+    hold
+        Fixed duty per fan (0..1, fan order) for the whole run; the loop then commands the
+        heaters only. None: the fans are loop inputs (``PlantSpec.n_fans``).
+    tach
+        Whether the fans' tachometers are wired (else no stall can be seen).
+    stall_rpm, stall_min_duty, stall_after_s
+        A fan reading below ``stall_rpm`` while its applied duty is at least
+        ``stall_min_duty`` for ``stall_after_s`` of device time is stalled (its spin-up and
+        the firmware's 500 ms tach window take about 1 s).
+    """
+
+    hold: tuple[float, ...] | None = None
+    tach: bool = True
+    stall_rpm: float = 200.0
+    stall_min_duty: float = 0.3
+    stall_after_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.hold is not None:
+            object.__setattr__(self, "hold", tuple(float(v) for v in self.hold))
+            if not all(math.isfinite(v) and 0 <= v <= 1 for v in self.hold):
+                raise ValueError(f"FanOptions.hold: duties in [0, 1], got {self.hold}")
+        if not (self.stall_rpm > 0 and 0 < self.stall_min_duty <= 1 and self.stall_after_s > 0):
+            raise ValueError("FanOptions: stall_rpm and stall_after_s must be > 0 and "
+                             "stall_min_duty in (0, 1]")
 
 
 @dataclass(frozen=True)
@@ -149,6 +202,9 @@ class RigPlant:
         capped powers are what the loop sees as applied.
     track_device_bound
         Track that bound (False: the device may cut a channel, which ends the run).
+    fans
+        How the link's fans are driven (default :class:`FanOptions`: loop inputs, tach
+        wired); ignored without fan channels.
 
     Attributes
     ----------
@@ -164,7 +220,7 @@ class RigPlant:
                  time_scale: float = 1.0, stale_s: float = 0.1, reconnect_s: float = 3.0,
                  imu: N100Reader | None = None, spin_s: float = 0.001,
                  model: Any = None, device_bound: dict[str, float] | None = None,
-                 track_device_bound: bool = True) -> None:
+                 track_device_bound: bool = True, fans: FanOptions | None = None) -> None:
         if not dt > 0:
             raise ValueError(f"RigPlant: dt must be > 0 s, got {dt}")
         if not (math.isfinite(time_scale) and time_scale > 0):
@@ -177,9 +233,25 @@ class RigPlant:
         self._stale_floor = MIN_STALE_WALL_S if self.time_scale > 1 else 0.0
         if model is not None:
             self.model = model
-        self.spec = PlantSpec(dt=self.dt, n_modules=1, n_channels=3,
-                              max_power_W=np.asarray(link.max_power_W, float),
-                              realtime=True)
+        self.n_fans = len(link.config.fan_channels)
+        self.fans = fans or FanOptions()
+        if self.fans.hold is not None and len(self.fans.hold) != self.n_fans:
+            raise ValueError(f"RigPlant: {len(self.fans.hold)} held fan duties for "
+                             f"{self.n_fans} fans")
+        #: fans commanded by the loop (False: none, or held at FanOptions.hold)
+        self.fans_in_loop = self.n_fans > 0 and self.fans.hold is None
+        n_in = self.n_fans if self.fans_in_loop else 0
+        self.spec = PlantSpec(dt=self.dt, n_modules=1, n_channels=3 + n_in,
+                              max_power_W=np.concatenate([
+                                  np.asarray(link.max_power_W, float), np.ones(n_in)]),
+                              realtime=True, n_fans=n_in)
+        #: fan duties last sent (fan order); fans counted as stalled; when each was first
+        #: seen below the stall speed (device s)
+        self.fan_commanded = np.ones(self.n_fans)
+        self.fan_stalled = np.zeros(self.n_fans, bool)
+        self._slow_since: list[float | None] = [None] * self.n_fans
+        self._fan_seen: tuple[Any, float] | None = None
+        self.fan_stall_events = 0
         #: the device's thermal bound tracked on the host (None: not tracked)
         self.bound = (HostBoundLimiter(3, np.asarray(link.config.max_power_W, float), self.dt,
                                        device_bound) if track_device_bound else None)
@@ -251,6 +323,11 @@ class RigPlant:
             raise ValueError("RigPlant.reset: the rig's state cannot be set (x0 must be None)")
         self._ensure_link()
         self.commanded_W = self.link.set_powers(np.zeros(3))
+        if self.n_fans:  # full speed until the loop says otherwise (held: their duties)
+            self.fan_commanded = self.link.set_fans(
+                self.fans.hold if self.fans.hold is not None else np.ones(self.n_fans))
+        self.fan_stalled[:] = False
+        self._slow_since = [None] * self.n_fans
         self.wait_first_sample(max(1.0, 20 * self.period_wall))
         self.k, self.t = 0, 0.0
         self.deadline_misses = 0
@@ -277,7 +354,9 @@ class RigPlant:
             link.rehandshake_after_reboot()
 
     def apply(self, u: np.ndarray) -> np.ndarray:
-        """Command ``u`` (W) at once; returns the powers applied after the duty cap (W).
+        """Command ``u`` at once: the heater powers (W), then (fans in the loop) one duty
+        per fan; returns what is applied: the powers after the duty caps and the device
+        bound, and the fan duties sent (0 for a stalled fan).
 
         Raises
         ------
@@ -285,7 +364,12 @@ class RigPlant:
             The port is gone and did not come back within ``reconnect_s``.
         """
         self._ensure_link()
-        u = np.asarray(u, float)
+        u = np.asarray(u, float).reshape(-1)
+        if u.shape != (self.spec.n_channels,):
+            raise ValueError(f"RigPlant.apply: expected {self.spec.n_channels} inputs, got "
+                             f"{u.shape[0]}")
+        fan_u = u[3:]
+        u = u[:3]
         if self.bound is not None:  # stay below the device's own thermal cut
             cap = self.bound.cap()
             over = u > cap + 1e-12
@@ -299,7 +383,14 @@ class RigPlant:
             self.commanded_W = self.link.set_powers(u)
         if self.bound is not None:
             self.bound.advance(self.commanded_W)
-        return self.commanded_W.copy()
+        if not self.n_fans:
+            return self.commanded_W.copy()
+        v = fan_u if self.fans_in_loop else np.asarray(self.fans.hold, float)
+        self.fan_commanded = self.link.set_fans(v)
+        if not self.fans_in_loop:
+            return self.commanded_W.copy()
+        return np.concatenate([self.commanded_W, np.where(self.fan_stalled, 0.0,
+                                                          self.fan_commanded)])
 
     def advance(self) -> np.ndarray:
         """Sleep until the next period boundary; return the pose there (rad).
@@ -314,33 +405,95 @@ class RigPlant:
         return np.asarray(self.wait_next(), float)
 
     def stop(self) -> None:
-        """Command zero power now, if the port is open (the loop's end and any failure)."""
+        """Command zero power (and the fans to full speed) now, if the port is open (the
+        loop's end and any failure)."""
         try:
             if self.link.is_open:
                 self.commanded_W = self.link.set_powers(np.zeros(3))
+                if self.n_fans:
+                    self.fan_commanded = self.link.set_fans(np.ones(self.n_fans))
         except RigError:
             pass
 
+    @property
+    def telemetry_columns(self) -> tuple[str, ...]:
+        """The columns :meth:`telemetry` returns (for the run log's header)."""
+        return RIG_TELEMETRY_COLUMNS + fan_columns(self.n_fans)
+
+    def _update_fans(self) -> None:
+        """Stall detection from the latest FAN_TELEMETRY (device time)."""
+        if not self.n_fans:
+            return
+        ft, t_rx = self.link.latest_fans()
+        if ft is None or (self._fan_seen is not None and self._fan_seen[1] == t_rx):
+            return
+        self._fan_seen = (ft, t_rx)
+        if not self.fans.tach or len(ft.duties) != self.n_fans:
+            return
+        order = sorted(range(self.n_fans), key=lambda k: self.link.config.fan_channels[k])
+        t_dev = ft.time_ms / 1e3
+        o = self.fans
+        for pos, k in enumerate(order):
+            duty = ft.duties[pos] / proto.DUTY_FULL_SCALE
+            slow = duty >= o.stall_min_duty and ft.rpm[pos] < o.stall_rpm
+            if not slow:
+                if self.fan_stalled[k]:
+                    self.events.append(f"t={self.t:.2f}s: fan {k + 1} turns again "
+                                       f"({ft.rpm[pos]} rpm)")
+                self.fan_stalled[k] = False
+                self._slow_since[k] = None
+                continue
+            since = self._slow_since[k]
+            if since is None or t_dev < since:  # (a device reset restarts its clock)
+                self._slow_since[k] = t_dev
+            elif not self.fan_stalled[k] and t_dev - since >= o.stall_after_s:
+                self.fan_stalled[k] = True
+                self.fan_stall_events += 1
+                self.events.append(
+                    f"t={self.t:.2f}s: fan {k + 1} (channel {self.link.config.fan_channels[k]}) "
+                    f"stalled: {ft.rpm[pos]} rpm at duty {duty:.2f} for {t_dev - since:.1f} s; "
+                    f"its applied duty is 0 from here on (check the fan and its tach wire)")
+
     def telemetry(self) -> dict[str, float]:
-        """This period's timing and link health (:data:`RIG_TELEMETRY_COLUMNS`)."""
+        """This period's timing and link health (:data:`RIG_TELEMETRY_COLUMNS`) and, with
+        fans, their applied duty, tachometer and stall mask (:func:`fan_columns`)."""
         st = self.link.stats
-        return {"period_s": self.periods[-1] if self.periods else math.nan,
-                "late_s": self.lates[-1] if self.lates else math.nan,
-                "imu_age_s": self.last_age_s, "faults": float(self.last_faults),
-                "frames_lost": float(st.frames_lost),
-                "frames_rejected": float(st.frames_rejected),
-                "deadline_misses": float(self.deadline_misses)}
+        out = {"period_s": self.periods[-1] if self.periods else math.nan,
+               "late_s": self.lates[-1] if self.lates else math.nan,
+               "imu_age_s": self.last_age_s, "faults": float(self.last_faults),
+               "frames_lost": float(st.frames_lost),
+               "frames_rejected": float(st.frames_rejected),
+               "deadline_misses": float(self.deadline_misses)}
+        if self.n_fans:
+            ft, _ = self.link.latest_fans()
+            chans = self.link.config.fan_channels
+            pos = {c: i for i, c in enumerate(sorted(chans))}
+            for k, c in enumerate(chans):
+                ok = ft is not None and len(ft.duties) == len(chans)
+                out[f"fan{k + 1}_duty"] = (ft.duties[pos[c]] / proto.DUTY_FULL_SCALE if ok
+                                           else math.nan)
+                out[f"fan{k + 1}_rpm"] = float(ft.rpm[pos[c]]) if ok else math.nan
+            out["fans_stalled"] = float(sum(1 << k for k in range(self.n_fans)
+                                            if self.fan_stalled[k]))
+        return out
 
     def diagnostics(self) -> dict[str, Any]:
         """Timing, link counters and events of the run so far (JSON-ready)."""
         s = self.link.stats
-        return {"timing": self.timing().to_dict(), "device_bound_clips": self.bound_clips,
-                "link": {"telemetry": s.telemetry, "frames_lost": s.frames_lost,
-                         "frames_rejected": s.frames_rejected, "naks": s.naks,
-                         "nak_codes": s.nak_codes, "reboots": s.reboots,
-                         "reconnects": s.reconnects, "sent": s.sent},
-                "rig_events": list(self.events) + [f"{t:.3f}: {e}"
-                                                   for t, e in self.link.events]}
+        out: dict[str, Any] = {
+            "timing": self.timing().to_dict(), "device_bound_clips": self.bound_clips,
+            "link": {"telemetry": s.telemetry, "frames_lost": s.frames_lost,
+                     "frames_rejected": s.frames_rejected, "naks": s.naks,
+                     "nak_codes": s.nak_codes, "reboots": s.reboots,
+                     "reconnects": s.reconnects, "sent": s.sent},
+            "rig_events": list(self.events) + [f"{t:.3f}: {e}" for t, e in self.link.events]}
+        if self.n_fans:
+            out["fans"] = {"channels": list(self.link.config.fan_channels),
+                           "in_loop": self.fans_in_loop, "hold": self.fans.hold,
+                           "stall_events": self.fan_stall_events,
+                           "stalled_at_end": [k + 1 for k in range(self.n_fans)
+                                              if self.fan_stalled[k]]}
+        return out
 
     def wait_next(self) -> tuple[float, float]:
         """Sleep until the next period boundary; return the pose there (see :meth:`advance`)."""
@@ -365,6 +518,7 @@ class RigPlant:
         self.t = self.k * self.dt
         if self.link.lost is not None:
             self._ensure_link()
+        self._update_fans()
         return self._pose_now()
 
     def _device_clock(self) -> tuple[float, float] | None:

@@ -29,15 +29,32 @@ from typing import Any
 from tcawrist.hardware.rig import RIG_TELEMETRY_COLUMNS
 from tcawrist.sim.result import log_columns
 
-__all__ = ["RIG_COLUMNS", "RunLog", "RunLogExistsError"]
+__all__ = ["RIG_COLUMNS", "RunLog", "RunLogExistsError", "rig_columns"]
 
 
 class RunLogExistsError(FileExistsError):
     """The log file exists already (an earlier run's data is never overwritten)."""
 
 
-#: All columns of a rig log, in file order.
-RIG_COLUMNS: tuple[str, ...] = log_columns(1, 3, False, RIG_TELEMETRY_COLUMNS)
+def rig_columns(n_modules: int = 1, n_channels: int = 3,
+                telemetry: tuple[str, ...] = RIG_TELEMETRY_COLUMNS) -> tuple[str, ...]:
+    """Columns of a rig log of ``n_modules`` poses and ``n_channels`` inputs, in file order.
+
+    The loop's schema without the true state (:func:`tcawrist.sim.result.log_columns`), with
+    the reference per module for several modules (``ref_theta1_deg, ref_phi1_deg, ...``, as
+    the loop's rows have it), then the plant's ``telemetry`` columns
+    (:attr:`tcawrist.hardware.rig.RigPlant.telemetry_columns`).
+    """
+    names = log_columns(n_modules, n_channels, False, tuple(telemetry))
+    if n_modules == 1:
+        return names
+    refs = {"ref_theta_deg": [f"ref_{q}{m + 1}_deg" for m in range(n_modules)
+                              for q in ("theta", "phi")], "ref_phi_deg": []}
+    return tuple(c for name in names for c in refs.get(name, [name]))
+
+
+#: All columns of a rig log (one wrist, three heaters, no fans), in file order.
+RIG_COLUMNS: tuple[str, ...] = rig_columns()
 
 
 def _fmt(v: Any) -> str:
