@@ -132,3 +132,39 @@ def test_exponent_needs_two_duties(tmp_path: Path, logs: dict[str, Path]) -> Non
     doc = json.loads((tmp_path / "c.json").read_text())
     assert doc["method"] == "temperatures"
     assert doc["max_gain"] == pytest.approx(TRUE_GAIN, rel=1e-3)  # noise-free temperatures
+
+
+def test_fan_step_of_the_simulated_wrist_recovers_the_gain(tmp_path: Path) -> None:
+    """The full simulated wrist with fans (the one CasADi model: fan duties as inputs, lagged
+    fan speeds, the Lagrangian mechanics) logs a fan-step experiment; the gain identified
+    from its temperatures (through the command) and from its pose alone lies within its
+    interval."""
+    from tcawrist.ident.fans import FanLog, identify_fans
+    from tcawrist.sim import simulate
+
+    p = params.load("calibrated").replace(name="cal_fans",
+                                          fan=params.FanParams(max_gain=TRUE_GAIN))
+    P, v = fan_step_inputs(3, H, [1.0, 1.5, 2.0], duties=(0.5, 1.0), on_s=25.0, off_s=25.0)
+    res = simulate(WristModel(p), np.column_stack([P, v]), duration=P.shape[0] * H, dt=H,
+                   method="rk4")
+    rng = np.random.default_rng(11)
+    truth = res.x.copy()
+    res.x[:, 4:7] += rng.normal(0.0, 0.3, res.x[:, 4:7].shape)  # a thermometer's noise
+    log = res.save(tmp_path / "fan_steps.csv")
+    start = tmp_path / "start.toml"
+    start.write_text(params.to_toml(p.replace(name="start", fan={"max_gain": 0.4})))
+    r = runner.invoke(app, ["identify", str(log), "--params", str(start), "--fit",
+                            "fan_gain", "--out", str(tmp_path / "fit.toml")])
+    assert r.exit_code == 0, r.output
+    doc = json.loads((tmp_path / "fit.json").read_text())
+    assert doc["method"] == "temperatures"
+    lo, hi = doc["max_gain_interval"]
+    assert lo <= TRUE_GAIN <= hi and hi - lo < 0.01, doc
+    # the pose alone, with IMU noise (what a rig measures)
+    th, ph = truth[:, 0], truth[:, 1]
+    z = np.column_stack([th * np.cos(ph), th * np.sin(ph)])
+    z += rng.normal(0.0, math.radians(0.05), z.shape)
+    fit = identify_fans(FanLog(res.t, z, None, res.u, res.fan_duty, {}),
+                        params.load(start), ["fan_gain"])
+    assert fit.method == "pose" and fit.fit.contains(TRUE_GAIN), fit.fit
+    assert fit.fit.heat_scale == pytest.approx(1.0, abs=0.005)

@@ -57,8 +57,8 @@ class FanVariantError(ValueError):
 
 
 def is_fan_kind(kind: ControllerKind) -> bool:
-    """Whether ``kind`` drives fans (its name ends in ``-fans``)."""
-    return kind.value.endswith("-fans")
+    """Whether ``kind`` drives fans (:attr:`ControllerKind.drives_fans`)."""
+    return kind.drives_fans
 
 
 def fan_variant(kind: ControllerKind) -> ControllerKind:

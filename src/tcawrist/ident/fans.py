@@ -391,14 +391,15 @@ def read_fan_log(path: str | Path, pose: Any = "auto") -> FanLog:
         number in [0, 1].
     """
     from tcawrist.ident.logs import _batches, _header, read_ident_log
-    from tcawrist.sim.result import LogError
+    from tcawrist.sim.result import LogError, fan_columns
 
     path = Path(path)
     res = read_ident_log(path, pose)
     header = _header(path)
-    cols = []
-    while f"fan{len(cols) + 1}_duty" in header:
-        cols.append(f"fan{len(cols) + 1}_duty")
+    n = 0
+    while fan_columns(n + 1, requested=False)[-1] in header:
+        n += 1
+    cols = fan_columns(n, requested=False)
     if not cols:
         raise LogError(f"{path}: no fan duty columns (fan1_duty ...): a log of fan steps "
                        f"records the duties the fans ran at (a plant with a [fan] section "
