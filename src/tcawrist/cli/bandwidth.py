@@ -70,9 +70,9 @@ def register(app: typer.Typer) -> None:
             "and plant with a [fan] section, against the fan-limited physical bound. "
             "Without it both sets lose their fans (passive cooling).")] = False,
         fan_gain: Annotated[float | None, typer.Option(
-            "--fan-gain", help="With --fans: the fan gain g_max in [0, 20] of model and "
-            "plant (their [fan] max_gain replaced; a set without [fan] gets the "
-            "documented defaults, docs/fans.md).")] = None,
+            "--fan-gain", help="The fan gain g_max in [0, 20] of model and plant (their [fan] "
+            "max_gain replaced; a set without [fan] gets the documented defaults, "
+            "docs/fans.md); implies --fans.")] = None,
         amplitude: Annotated[float, typer.Option(
             "--amplitude", help="Bending angle theta of the circle (deg), in (0, 60).")
         ] = 15.0,
@@ -121,8 +121,7 @@ def register(app: typer.Typer) -> None:
         lo_p, hi_p = PRECISION_RANGE
         if not (math.isfinite(precision) and lo_p <= precision <= hi_p):
             _fail(f"--precision: must be in [{lo_p:g}, {hi_p:g}], got {precision:g}")
-        if fan_gain is not None and not fans:
-            _fail("--fan-gain: sets the gain of the fans; give --fans too")
+        fans = fans or fan_gain is not None  # a fan gain means fans
         gain = None
         if fan_gain is not None:
             from tcawrist.analysis.fans import check_fan_gain
