@@ -28,12 +28,14 @@ only as a weak regulariser of the redundant directions.
 
 **Equal bends are not least heating, and why not.** :func:`least_heating_pose` solves the
 alternatives on the coupled statics (:meth:`~tcawrist.model.arm.ArmModel.
-holding_temperatures`) for comparison. The least total holding *power* puts the bend at the
-mount (module 1 carries everything below it, and a bend there moves the tip most): on
-``arm3``'s square about 10 % less power than equal bends, but module 1 bent 13-14° against
-0.4° at the tip and its TCAs 15-30 K hotter. The least *hottest* TCA (min-max temperature)
-is within 0.5 K of equal bends, with bends within about 1° of equal. Equal bends are kept:
-within 0.5 K of the coolest choice, and a reference each module can follow alone.
+holding_temperatures`) for comparison (docs/arm.md, 24 points of each path). The least
+total holding *power* puts the bend at the mount (a bend there swings the whole arm, so it
+moves the tip most per degree): on ``arm3``'s square 9.5 % less power than equal bends
+(2.57 against 2.84 W), but module 1 bent 17° on average against 1-2° in the others and the
+hottest TCA at 98 °C against 66 °C. The least *hottest* TCA (min-max temperature) is
+within 0.6 K of equal bends (65.9 against 66.4 °C on the square) with bends within 1° of
+equal. Equal bends are kept: next to the coolest choice, in closed form, and a reference
+each module can follow alone.
 
 **Reach.** :func:`reach_check` samples a reference and checks, at every sample, that the
 module poses exist (``theta`` within the IK's range) and that their least holding
