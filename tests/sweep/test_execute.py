@@ -248,3 +248,38 @@ def test_pool_and_ray_identical_on_a_larger_study(ray_local, pool: LocalPool,  #
     study = expand(load_spec(spec_file))
     assert len(study.cases) == 12
     _pool_vs_ray(study, pool, tmp_path)
+
+
+ARM = """
+[study]
+seed = 5
+samples = 2
+[arm]
+modules = 1
+trajectory = "circle"
+trajectory_options = { radius_mm = 5, period_s = 20 }
+lead_in_s = 1
+[grid]
+controller = ["pid-tuned", "nmpc"]
+[errors.lambda]
+dist = "uniform"
+low = -0.2
+high = 0.2
+"""
+
+
+@pytest.mark.ray
+@pytest.mark.slow
+def test_pool_and_ray_identical_on_an_arm_study(ray_local, pool: LocalPool,  # noqa: ANN001
+                                                tmp_path: Path) -> None:
+    study = expand(parse_spec(ARM))
+    assert len(study.cases) == 4 and study.spec.is_arm
+    tables = {}
+    for name, make in (("pool", lambda: pool), ("ray", RayCluster)):
+        with ResultStore(tmp_path / f"arm_{name}.parquet") as store:
+            res = run_study(study.cases, store, make())
+            tables[name] = store.read([c.id for c in study.cases])
+        assert res.computed == 4 and res.failed == 0
+    rows = _deterministic(tables["pool"])
+    assert rows == _deterministic(tables["ray"])
+    assert all(r["tip_rmse_mm"] > 0 and r["stop_reason"] == "completed" for r in rows.values())
