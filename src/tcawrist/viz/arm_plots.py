@@ -1,5 +1,10 @@
 """Figures of arm runs: the tip's path in the top view (the paper's Fig. "demo2"(b, c)).
 
+The top view is the arm's base-frame x and y (the frame of the IMUs, the references and
+the metrics), drawn with z toward the reader: for a hanging arm that is the view from
+below, along the arm toward its mount (from above the path appears mirrored in y; the 3-D
+drawing, :mod:`tcawrist.viz.arm3d`, uses a world frame with z up).
+
 ``Figure`` + ``FigureCanvasAgg`` only (no pyplot state).
 """
 
