@@ -290,7 +290,7 @@ class FanParams:
         doc="per-TCA factor on max_gain (twin: fan-to-fan and mounting spread)")
     neighbour_fraction: float = _popt(
         "neighbour_fraction", 0.0, check=_fan_neighbour,
-        doc="per_tca: fraction of each fan's airflow reaching each of the two other TCAs")
+        doc="per_tca: fraction of each fan's cooling gain reaching each other TCA")
 
     @property
     def count(self) -> int:
@@ -300,10 +300,10 @@ class FanParams:
 
 #: The twin's fan effects (:func:`twin_fan`): per-TCA gain spread and airflow coupling.
 #: A 40 mm fan's flow differs by a few per cent from unit to unit and by mounting; a jet
-#: aimed at one TCA spreads, and about a tenth of it reaches each neighbour 120° away
-#: (docs/fans.md, "The twin").
+#: aimed at one TCA spreads, and about a twentieth of its cooling gain reaches each neighbour
+#: 120° away (docs/fans.md, "The twin").
 TWIN_FAN_GAIN_SCALE: tuple[float, float, float] = (1.04, 0.92, 0.97)
-TWIN_FAN_NEIGHBOUR_FRACTION = 0.1
+TWIN_FAN_NEIGHBOUR_FRACTION = 0.05
 
 
 def twin_fan(fan: FanParams) -> FanParams:

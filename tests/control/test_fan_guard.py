@@ -57,7 +57,9 @@ def test_safe_with_fans_30_percent_weaker_and_with_a_stalled_fan(
     plant = dataclasses.replace(fan_params, twin=twin, fan=weak)
     hottest = []
     for stalled in ((), (0,)):
-        res = _run(fan_params, plant, FanGuard(fan_params, 0.1), stalled)
+        guard = FanGuard.for_model_error(fan_params, 0.1, 0.3)
+        assert guard.credit == pytest.approx(0.8 * 0.7)
+        res = _run(fan_params, plant, guard, stalled)
         T = res.x[:, 4:7]
         assert np.max(T) <= T_MAX
         assert np.max(res.temperature_estimate) <= T_MAX + 1e-9
@@ -65,7 +67,21 @@ def test_safe_with_fans_30_percent_weaker_and_with_a_stalled_fan(
         if stalled:
             assert np.all(res.fan_duty[:, 0] == 0.0)  # the plant reports the stall
     # the guard lets the greedy heater close to T_max (it is not the passive guard)
-    assert max(hottest) > 135.0
+    assert max(hottest) > 100.0  # (the guard takes lambda, C_th at 0.7: 112.5 °C steady)
+
+
+def test_the_default_credit_is_safe_on_the_twins_fans(fan_params: params.WristParams
+                                                       ) -> None:
+    """Credit 0.8 covers the twin's spread (down to 0.92) and coupling (own share 0.9)."""
+    plant = dataclasses.replace(fan_params, twin=params.load("twin").twin,
+                                fan=twin_fan(fan_params.fan))
+    nominal_twin = dataclasses.replace(plant, twin=dataclasses.replace(
+        plant.twin, convection_per_K=0.0, conductance_scale=(1.0, 1.0, 1.0),
+        thermal_mass_scale=(1.0, 1.0, 1.0)))  # only the fans differ from the model
+    for pp in (plant, nominal_twin):
+        res = _run(fan_params, pp, FanGuard(fan_params, 0.1), duration=150.0)
+        assert np.max(res.x[:, 4:7]) <= T_MAX + 1e-6
+        assert np.max(res.x[:, 4:7]) > 140.0
 
 
 def test_an_unseen_stall_needs_credit_zero(fan_params: params.WristParams) -> None:
@@ -82,7 +98,7 @@ def test_credit_zero_is_the_passive_guard_and_credit_cools_the_estimate(
     rng = np.random.default_rng(5)
     passive = ThermalGuard(fan_params, 0.1)
     zero = FanGuard(fan_params, 0.1, credit=0.0)
-    half = FanGuard(fan_params, 0.1)
+    half = FanGuard(fan_params, 0.1, credit=0.5)
     for g in (passive, zero, half):
         g.reset([80.0, 60.0, 40.0])
     for _ in range(300):
@@ -135,7 +151,7 @@ def test_set_time_scale_still_relaxes_the_heaters(fan_params: params.WristParams
     ref.reset([149.5, 149.5, 149.5])
     ref.set_time_scale(0.5)
     mean_speed = 1 - (1 - np.exp(-0.1)) / 0.1  # bound from rest, lag 2 x 0.5 s, 0.1 s
-    m = 1 + 0.5 * 1.5 * mean_speed ** 0.5  # credit 0.5 of g_max s^m
+    m = 1 + 0.8 * 0.7 * 1.5 * mean_speed ** 0.5  # credit 0.8 (1 - 0.3) of g_max s^m
     want = ref.thermal.step_with([149.5] * 3, [1.0] * 3, m)
     np.testing.assert_allclose(g.temperatures, want, rtol=1e-12)
 

@@ -22,7 +22,8 @@ def fans(base: params.WristParams) -> params.WristParams:
 
 def test_fan_kinds_are_registered() -> None:
     names = {k.value for k in ControllerKind if k.drives_fans}
-    assert names == {"pid-paper-fans", "pid-tuned-fans"}
+    assert names == {"pid-paper-fans", "pid-tuned-fans", "nmpc-fans"}
+    assert ControllerKind.parse("nmpc-fans").family == "nmpc"
     assert not ControllerKind.PID_TUNED.drives_fans
 
 
@@ -37,7 +38,7 @@ def test_twin_of_adds_the_twins_fan_effects(base: params.WristParams,
 def test_fan_errors_name_the_problem(base: params.WristParams,
                                      fans: params.WristParams) -> None:
     with pytest.raises(ValueError, match="drives fans.*needs a \\[fan\\] section"):
-        make_controller("pid-tuned-fans", base)
+        make_controller("nmpc-fans", base)
     with pytest.raises(ValueError, match="drives fans; model 'calibrated' has no \\[fan\\]"):
         Scenario(model=base, controller="pid-tuned-fans")
     with pytest.raises(ValueError, match="must have the same fans"):

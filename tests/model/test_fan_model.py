@@ -36,7 +36,7 @@ def _tdot_numpy(p: params.WristParams, T: np.ndarray, P: np.ndarray, speeds: np.
                      p.environment.ambient_C)
     kappa = p.twin.convection_per_K
     fan = FanModel.of(p)
-    m = fan.multiplier(fan.channels(speeds))
+    m = fan.fan_multiplier(speeds)
     return (P - lam * (1 + kappa * (T - amb)) * m * (T - amb)) / cth
 
 
@@ -146,12 +146,14 @@ def test_mixing_conserves_flow_and_the_twin_couples_neighbours(
     assert tw.neighbour_fraction == params.TWIN_FAN_NEIGHBOUR_FRACTION > 0
     assert tw.gain_scale == params.TWIN_FAN_GAIN_SCALE
     fan = FanModel.of(tw)
-    m = fan.multiplier(fan.channels([1.0, 0.0, 0.0]))
+    m = fan.fan_multiplier([1.0, 0.0, 0.25])
     c = tw.neighbour_fraction
-    np.testing.assert_allclose(m, 1 + 1.5 * np.asarray(tw.gain_scale)
-                               * np.array([1 - 2 * c, c, c]) ** 0.5, rtol=1e-15)
-    np.testing.assert_allclose(fan.multiplier(fan.channels([1.0, 1.0, 1.0])),
-                               1 + 1.5 * np.asarray(tw.gain_scale), rtol=1e-15)
+    k = 1.5 * np.asarray(tw.gain_scale)
+    # the coupling shares each fan's gain: own 1 - 2c, each neighbour c
+    want = 1 + k * np.array([(1 - 2 * c) + c * 0.5, c + c * 0.5, c + (1 - 2 * c) * 0.5])
+    np.testing.assert_allclose(m, want, rtol=1e-15)
+    np.testing.assert_allclose(fan.fan_multiplier([1.0, 1.0, 1.0]), 1 + k, rtol=1e-15)
+    assert np.array_equal(fan.fan_multiplier(np.zeros(3)), np.ones(3))
     shared = twin_fan(FanParams(placement=FanPlacement.SHARED))
     assert shared.neighbour_fraction == 0.0
 

@@ -12,7 +12,7 @@ adds the fans:
   known to have been applied: a fan may stall);
 * the **estimate** advances with the heater powers and fan duties the plant reports as
   *applied*, crediting fan cooling conservatively: the multiplier ``1 + credit g_i`` of
-  the model's fan law at a lower bound of the fan speed, ``credit`` (default 0.5) of the
+  the model's fan law at a lower bound of the fan speed, ``credit`` (default 0.8) of the
   model's gain.
 
 The lower bound of the speed rises toward the applied duty ``spin_up_factor`` (default 2)
@@ -21,9 +21,10 @@ a fan spinning down: a stalled rotor stops at once). The assumptions under which
 estimate stays an upper bound of the true temperature (documented and tested):
 
 * every fan cools its own TCA with at least ``credit`` of the model's gain
-  ``g_max s^m``: ``credit = 0.5`` covers a gain 30 % low together with 5-10 % of the
-  flow going to the neighbours (``(1 - 2c)^m``) and an exponent 0.1 larger than the
-  model's at 30 % speed;
+  ``g_max s^m``: ``credit = 0.8`` covers the twin's fan-to-fan spread (down to 0.92)
+  with 5 % of each fan's gain going to each neighbour (own share 0.9):
+  ``0.92 x 0.9 = 0.83``; :meth:`FanGuard.for_model_error` multiplies it by ``1 - e``
+  (``e = 0.3``: 0.56, safe for fans 30 % weaker than the model as well);
 * a fan that does not turn is reported by the plant as applied duty 0 (a rig reads its
   tachometer; :class:`~tcawrist.sim.plant.SimulatedPlant` with ``stalled_fans``). A fan
   that may stop unseen (no tachometer) must be given ``credit = 0``: this guard is then
@@ -48,7 +49,7 @@ from tcawrist.params import WristParams
 __all__ = ["FanGuard", "DEFAULT_FAN_CREDIT", "DEFAULT_SPIN_UP_FACTOR"]
 
 #: Fraction of the model's fan gain the guard credits (module docstring).
-DEFAULT_FAN_CREDIT = 0.5
+DEFAULT_FAN_CREDIT = 0.8
 #: The guard's lower bound of the fan speed rises this many times slower than the model's.
 DEFAULT_SPIN_UP_FACTOR = 2.0
 
@@ -63,7 +64,8 @@ class FanGuard(ThermalGuard):
     dt, margin_K, conductance_scale, thermal_mass_scale
         As :class:`~tcawrist.control.safety.ThermalGuard` (heaters).
     credit
-        Fraction of the model's fan gain credited to the estimate, in [0, 1].
+        Fraction of the model's fan gain credited to the estimate, in [0, 1] (default 0.8:
+        the twin's spread and coupling; 0 for fans that may stop unseen).
     spin_up_factor
         The guard's spin-up lag is this many times the model's (>= 1).
     max_duty
@@ -117,12 +119,16 @@ class FanGuard(ThermalGuard):
 
     @classmethod
     def for_model_error(cls, params: WristParams, dt: float, error: float,
-                        margin_K: float = 0.0, **kwargs: Any) -> FanGuard:
-        """:meth:`ThermalGuard.for_model_error` for the heaters (``lambda`` and ``C_th`` at
-        ``1 - error``), with the fan options of the constructor."""
+                        margin_K: float = 0.0, *, credit: float = DEFAULT_FAN_CREDIT,
+                        **kwargs: Any) -> FanGuard:
+        """A guard safe for TCAs whose conductance, thermal mass and fan gain may each be
+        lower than the model's by the fraction ``error``: the heaters as
+        :meth:`ThermalGuard.for_model_error` (``lambda`` and ``C_th`` at ``1 - error``),
+        the fans credited at ``credit (1 - error)``."""
         if not 0 <= error < 1:
             raise ValueError(f"FanGuard: the model error must be in [0, 1), got {error}")
-        return cls(params, dt, margin_K, 1.0 - error, 1.0 - error, **kwargs)
+        return cls(params, dt, margin_K, 1.0 - error, 1.0 - error,
+                   credit=credit * (1.0 - error), **kwargs)
 
     # ------------------------------------------------------------------ state
     def reset(self, temperatures: Any = None) -> None:
@@ -150,7 +156,7 @@ class FanGuard(ThermalGuard):
         d = np.clip(np.nan_to_num(np.asarray(duty, float).reshape(self.n_fans), nan=0.0),
                     0.0, 1.0)
         _, mean = self._speed_bound_step(d)
-        return 1.0 + self.credit * self.fan.gain(self.fan.channels(mean))
+        return 1.0 + self.credit * self.fan.fan_gain(mean)
 
     # ------------------------------------------------------------------ the guard
     def limit(self) -> np.ndarray:
@@ -192,7 +198,7 @@ class FanGuard(ThermalGuard):
         u = np.asarray(u_applied, float).reshape(self.n_channels)
         duty = np.clip(np.nan_to_num(u[self.n_heaters:], nan=0.0), 0.0, 1.0)
         s_end, s_mean = self._speed_bound_step(duty)
-        m = 1.0 + self.credit * self.fan.gain(self.fan.channels(s_mean))
+        m = 1.0 + self.credit * self.fan.fan_gain(s_mean)
         self.temperatures = self.thermal.step_with(self.temperatures, u[:self.n_heaters], m)
         self.fan_speed_bound = s_end
         return self.temperatures

@@ -58,6 +58,8 @@ class ControllerKind(StrEnum):
     #: the paper's PID with the fan policy (fan on while the length error says "cool")
     PID_PAPER_FANS = "pid-paper-fans"
     PID_TUNED_FANS = "pid-tuned-fans"  #: the tuned PID with the same fan policy
+    #: NMPC optimising heater powers and fan duties together (control/fan_nmpc.py)
+    NMPC_FANS = "nmpc-fans"
 
     @property
     def drives_fans(self) -> bool:
@@ -139,6 +141,14 @@ def _make(kind: ControllerKind, model_params: WristParams, dt: float,
 
             return FanPid(pid, model.n_fans)
         return pid
+    if kind is ControllerKind.NMPC_FANS:
+        from tcawrist.control.fan_guard import DEFAULT_FAN_CREDIT
+        from tcawrist.control.fan_nmpc import FanNmpcConfig, FanNmpcController
+
+        # plans inside FanGuard.for_model_error(params, dt, guard_model_error)
+        return FanNmpcController(model, FanNmpcConfig(
+            guard_conductance_scale=1.0 - guard_model_error,
+            guard_credit=DEFAULT_FAN_CREDIT * (1.0 - guard_model_error)), dt=dt)
     from tcawrist.control.nmpc import NmpcController
     from tcawrist.control.nmpc_config import EstimatorKind, NmpcConfig
 
@@ -355,7 +365,9 @@ class Scenario:
                "pid-paper-fans": "none (PID on measured lengths, the paper's gains; fan of a "
                                  "TCA on while its length error says cool)",
                "pid-tuned-fans": "none (PID on measured lengths, tuned gains; fan of a TCA on "
-                                 "while its length error says cool)"}
+                                 "while its length error says cool)",
+               "nmpc-fans": "adaptive EKF fed the fan duties; heater powers and fan duties "
+                            "optimised together"}
         return {"controller": self.controller.value,
                 "estimator": est[self.controller.value],
                 "model_params": self.model.name,

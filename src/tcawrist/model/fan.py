@@ -11,15 +11,18 @@ air, and the air speed proportional to the fan speed. The fan speed follows the 
 ``v`` with a first-order spin-up lag ``tau ds/dt = v - s`` and its electrical power follows
 the fan affinity law, ``P_fan = P_fan,max v^3``.
 
-Airflow reaches the TCAs through a mixing matrix ``W`` (3 x fans): the air at TCA ``i``
-is ``sigma_i = sum_j W_ij s_j`` in units of one fan's full flow, and ``g_i = g_max k_i
-G(sigma_i)`` with a per-TCA factor ``k_i`` (``gain_scale``). One fan per TCA with a
-fraction ``c`` of its flow reaching each of the two neighbours: ``W = (1 - 2c) I + c (J - I)``
-(rows sum to 1, so all fans at full speed give every TCA ``g_max k_i``); one shared fan:
-``W`` is a column of ones. The shape law ``G(sigma) = sigma^m`` is continued linearly
-below ``sigma_0 = 1e-3`` (:data:`LINEAR_BELOW`): ``G(0) = 0`` exactly and a finite slope,
-which the adaptive integrator's Jacobian and the NMPC's linearisation need
-(``sigma^m`` has an infinite slope at 0; a real fan does not turn at 0.1 % duty anyway).
+Each fan's cooling reaches the TCAs through a mixing matrix ``W`` (3 x fans):
+``g_i = g_max k_i sum_j W_ij G(s_j)`` with a per-TCA factor ``k_i`` (``gain_scale``).
+One fan per TCA with a fraction ``c`` of its cooling effect reaching each of the two
+other TCAs: ``W = (1 - 2c) I + c (J - I)`` (rows sum to 1, so all fans at full speed give
+every TCA ``g_max k_i``); one shared fan: ``W`` is a column of ones. The coupling is
+written on the gain, not on the air speed: the little air that reaches a neighbour
+adds forced convection to natural convection, and a mixed-convection estimate gives a
+neighbour at ~5 % of the air speed about a tenth of the fan's own gain (docs/fans.md),
+where ``G`` of the air speed would give ``sqrt(0.05) = 0.22``. The shape law
+``G(s) = s^m`` is continued linearly below ``s_0 = 1e-3`` (:data:`LINEAR_BELOW`):
+``G(0) = 0`` exactly and a finite slope, which the adaptive integrator's Jacobian needs
+(``s^m`` has an infinite slope at 0; a real fan does not turn at 0.1 % duty anyway).
 
 :func:`shape` and :func:`mixing_matrix` are the one place of the law: the numpy methods of
 :class:`FanModel` and the CasADi model (:mod:`tcawrist.model.lagrangian`) both use them.
@@ -66,7 +69,7 @@ def shape(sigma: Any, exponent: Any, below: float = LINEAR_BELOW) -> Any:
 
 
 def mixing_matrix(placement: FanPlacement, neighbour_fraction: float = 0.0) -> np.ndarray:
-    """``W`` (3 x fans): airflow reaching each TCA per unit of each fan's speed.
+    """``W`` (3 x fans): the share of each fan's cooling gain that reaches each TCA.
 
     One fan per TCA: ``(1 - 2c) I + c (J - I)``; one shared fan: a column of ones.
     """
@@ -95,7 +98,7 @@ class FanModel:
     gain_scale : tuple of float
         Per-TCA factor ``k_i`` on ``g_max`` (the twin's spread; 1 in a nominal model).
     neighbour_fraction : float
-        One fan per TCA: fraction ``c`` of each fan's airflow reaching each other TCA.
+        One fan per TCA: fraction ``c`` of each fan's cooling gain reaching each other TCA.
     """
 
     max_gain: float
@@ -130,7 +133,7 @@ class FanModel:
 
     @property
     def mixing(self) -> np.ndarray:
-        """``W`` (3 x count): airflow at each TCA per unit of each fan's speed (a copy)."""
+        """``W`` (3 x count): the share of each fan's gain reaching each TCA (a copy)."""
         return self._mix.copy()
 
     @property
@@ -139,41 +142,54 @@ class FanModel:
         return self.max_gain * np.asarray(self.gain_scale, float)
 
     def channels(self, v: Any) -> np.ndarray:
-        """Airflow at each TCA (..., 3), in units of one fan's full flow, of fan speeds
-        given per fan (..., ``count``) or as a scalar (every fan alike).
-
-        ``W @ s`` (:func:`mixing_matrix`): the identity for one fan per TCA without
-        coupling, a broadcast for one shared fan.
-        """
+        """Per-channel values (..., 3) of fan quantities given per fan (..., ``count``) or
+        as a scalar: the fan of each TCA (one per TCA) or the shared fan, no coupling."""
         arr = np.asarray(v, float)
         if arr.ndim == 0:
             return np.full(N_CHANNELS, float(arr))
+        if arr.shape[-1] == self.count:
+            return np.repeat(arr, N_CHANNELS, axis=-1) if self.count == 1 else arr.copy()
+        raise ValueError(f"FanModel: expected {self.count} fan value(s) per step, got shape "
+                         f"{arr.shape}")
+
+    def gain(self, s: Any) -> np.ndarray:
+        """``g_i = g_max k_i G(s_i)`` (dimensionless) at per-channel speeds ``s`` (..., 3),
+        or ``g_max G(s)`` of a scalar, clipped to [0, 1] (:func:`shape`: ``s^m`` above
+        ``1e-3``); no coupling (:meth:`fan_gain` has it)."""
+        sig = np.clip(np.asarray(s, float), 0.0, 1.0)
+        if sig.ndim == 0 or sig.shape[-1] != N_CHANNELS:
+            return self.max_gain * shape(sig, self.exponent)
+        return self.max_gain * np.asarray(self.gain_scale, float) * shape(sig, self.exponent)
+
+    def fan_gain(self, s: Any) -> np.ndarray:
+        """``g_i = g_max k_i sum_j W_ij G(s_j)`` (..., 3) of fan speeds given per fan
+        (..., ``count``) or as a scalar: the law with the coupling (:func:`mixing_matrix`)."""
+        arr = np.asarray(s, float)
+        if arr.ndim == 0:
+            arr = np.full(self.count, float(arr))
         if arr.shape[-1] != self.count:
             raise ValueError(f"FanModel: expected {self.count} fan value(s) per step, got "
                              f"shape {arr.shape}")
+        G = shape(np.clip(arr, 0.0, 1.0), self.exponent)
+        k = self.max_gain * np.asarray(self.gain_scale, float)
         if self._identity:
-            return arr.copy()
-        if self.count == 1:
-            return np.repeat(arr, N_CHANNELS, axis=-1)
-        return arr @ self._mix.T
+            return k * G
+        return k * (G @ self._mix.T)
 
-    def gain(self, s: Any) -> np.ndarray:
-        """``g_i = g_max k_i G(sigma_i)`` (dimensionless) at airflows ``sigma`` (..., 3), or
-        a scalar, clipped to [0, 1] (:func:`shape`: ``sigma^m`` above ``1e-3``)."""
-        sig = np.clip(np.asarray(s, float), 0.0, 1.0)
-        k = np.asarray(self.gain_scale, float)
-        if sig.ndim == 0 or sig.shape[-1] != N_CHANNELS:
-            k = self.max_gain  # a scalar or per-fan quantity: the nominal gain
-            return k * shape(sig, self.exponent)
-        return self.max_gain * k * shape(sig, self.exponent)
+    def fan_multiplier(self, s: Any) -> np.ndarray:
+        """``1 + g_i`` (..., 3) of fan speeds given per fan (:meth:`fan_gain`); exactly 1.0
+        with every fan at rest."""
+        return 1.0 + self.fan_gain(s)
 
     def multiplier(self, s: Any) -> np.ndarray:
-        """Conductance multiplier ``1 + g`` at airflows ``s``; exactly 1.0 at ``s = 0``."""
+        """Conductance multiplier ``1 + g`` at per-channel speeds ``s`` (:meth:`gain`);
+        exactly 1.0 at ``s = 0``."""
         return 1.0 + self.gain(s)
 
     def conductance(self, lam0: Any, s: Any) -> np.ndarray:
-        """``lambda = lambda_0 (1 + g(s))`` (W/K) per channel; ``s`` per fan or a scalar."""
-        return np.asarray(lam0, float) * self.multiplier(self.channels(s))
+        """``lambda = lambda_0 (1 + g)`` (W/K) per channel; ``s`` per fan or a scalar
+        (:meth:`fan_gain`, with the coupling)."""
+        return np.asarray(lam0, float) * self.fan_multiplier(s)
 
     def speed_step(self, s: Any, v: Any, h: float) -> tuple[np.ndarray, np.ndarray]:
         """Exact ZOH step of the spin-up lag under the command ``v`` held for ``h`` seconds.
@@ -282,7 +298,7 @@ def simulate_thermal(step: ThermalStep, fan: FanModel | None, P: Any, v: Any | N
             lam[k] = step.lam
             continue
         S[k + 1], s_mean = fan.speed_step(S[k], V[k], step.h)
-        m = fan.multiplier(fan.channels(s_mean))
+        m = fan.fan_multiplier(s_mean)
         T[k + 1] = step.step_with(T[k], P[k], m)
         lam[k] = m * step.lam
     fp = fan.electrical_power(V) if fan is not None else V

@@ -368,7 +368,7 @@ def build(
                                 kinetic=kin, gravity=grav, spring=spring, lengths=L,
                                 tension=tension, tilt=tilt, qddot=qdd,
                                 multiplier=ca.SX.ones(3))
-    # forced convection (model/fan.py): speeds s lag the duties v; airflow W s at each TCA
+    # forced convection (model/fan.py): speeds s lag the duties v; g_i = k_i sum_j W_ij G(s_j)
     duty = ca.fmin(ca.fmax(u[3:], 0.0), 1.0)
     if fans.lagged:
         speed = ca.SX.sym("s", fans.count)
@@ -377,14 +377,14 @@ def build(
     else:
         speed, sdot = duty, ca.SX(0, 1)
     speed = ca.fmin(ca.fmax(speed, 0.0), 1.0)
+    G = [shape(speed[j], k["fan_exponent"]) for j in range(fans.count)]
     mix = k["fan_mix"]
     mult = []
     for i in range(3):
-        sigma = mix[i * fans.count] * speed[0]
+        share = mix[i * fans.count] * G[0]
         for j in range(1, fans.count):
-            sigma = sigma + mix[i * fans.count + j] * speed[j]
-        sigma = ca.fmin(ca.fmax(sigma, 0.0), 1.0)
-        mult.append(1.0 + k["fan_gain"][i] * shape(sigma, k["fan_exponent"]))
+            share = share + mix[i * fans.count + j] * G[j]
+        mult.append(1.0 + k["fan_gain"][i] * share)
     multiplier = ca.vertcat(*mult)
     Tdot = (u[:3] - lam * multiplier * dT) / ca.vertcat(*k["C_th"])  # Eq. (1), fans on
     xdot = ca.vertcat(dq, qdd, Tdot, sdot)

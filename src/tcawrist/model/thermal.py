@@ -151,6 +151,28 @@ class ThermalStep:
         d_cth = da_dc * (dT - ss)
         return nxt, d_lam, d_cth
 
+    def step_scaled_with(self, T: Any, P: Any, s_lam: float, s_cth: float, multiplier: Any
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`step_scaled` with a per-channel conductance multiplier ``m_i`` (a fan)
+        held over the step: ``lambda -> s_lam m_i lambda``, ``C_th -> s_cth C_th``.
+
+        Returns
+        -------
+        T_next, dT_ds_lam, dT_ds_cth : ndarray (n,)
+            Temperatures (°C) and their sensitivities to the two scales.
+        """
+        m = np.broadcast_to(np.asarray(multiplier, float), self.lam.shape)
+        lam, cth = s_lam * m * self.lam, s_cth * self.c_th
+        a = np.exp(-self.h * lam / cth)
+        dT = np.asarray(T, float) - self.ambient
+        ss = np.asarray(P, float) / lam  # steady rise under P
+        nxt = self.ambient + a * (dT - ss) + ss
+        da_dl = -(self.h * m * self.lam / cth) * a
+        da_dc = (self.h * lam / (cth * s_cth)) * a
+        d_lam = da_dl * (dT - ss) - (1.0 - a) * ss / s_lam
+        d_cth = da_dc * (dT - ss)
+        return nxt, d_lam, d_cth
+
     def power_bound(self, T: Any, T_limit: float) -> np.ndarray:
         """Largest power per channel (W, may be < 0) with ``T+ <= T_limit`` after one step."""
         a = self.a

@@ -1,0 +1,509 @@
+"""NMPC of a wrist with fans: heater powers and fan duties optimised together (docs/fans.md).
+
+With fans, cooling is no longer passive: over a grid step of length ``h`` with the
+conductance multiplier ``mu_i = 1 + g_i`` held, Eq. (1) steps exactly as
+
+    T+ - T_amb = a_i (T - T_amb) + b_i P,   a_i = exp(-h mu_i lambda_i / C_th,i),
+    b_i = (1 - a_i) / (mu_i lambda_i),
+
+which is bilinear in (fan, temperature). The controller predicts with it and linearises it
+once per control period around the previous plan shifted to now (real-time iteration, as
+:class:`~tcawrist.control.nmpc.NmpcController`), condensing the temperatures exactly along
+the linearisation point: ``T = T_bar + G_P (P - P_bar) + G_w (w - w_bar)``, with
+time-varying ``G`` built from cumulative products of the decays.
+
+**Fan variable.** The decision variable of a fan is its *gain fraction* ``w = v^m`` in
+``[0, v_max^m]`` (``v`` the duty, ``m`` the fan law's exponent): at a settled speed the
+multiplier is then linear in it, ``mu_i = 1 + g_i sum_j W_ij w_j``, where the duty has an
+infinite slope at 0 that a linearisation cannot use. The spin-up lag acts on ``w`` in the
+prediction (``tau dw_eff/dt = w - w_eff``, exact ZOH over the grid); the duty sent is
+``w^(1/m)``. This is exact for one fan per TCA or one shared fan at a settled speed;
+with airflow coupling in the model it underestimates the cooling (Jensen), i.e. errs on
+the conservative side.
+
+**Cost.** Tracking of the top view (degrees, weight ``Q``) as the wrist NMPC, heater
+variation ``R`` and magnitude ``S`` (W), fan magnitude ``S_f w^2`` at every stage (a proxy
+of fan power and noise: the electrical power is ``P_fan v^3 = P_fan w^(3/m)``) and fan
+variation ``R_f``.
+
+**Planning inside the fan guard.** The controller runs its own copy of the loop's
+:class:`~tcawrist.control.fan_guard.FanGuard` (the same credit and model-error scale,
+advanced with the applied inputs) and predicts its estimate over the horizon with the
+same bilinear step (the guard's conductance, the credited gain, its slower spin-up): the
+constraint ``T_guard <= T_max - margin`` is linearised like the dynamics. The first move's
+heaters are capped by that guard's exact bound for the coming period. Where even zero
+heating keeps a predicted guard temperature above the limit, the row is relaxed to the
+zero-heating response, so the QP is always feasible.
+
+**Estimator.** :class:`~tcawrist.control.fan_estimator.FanThermalEkf`, the adaptive EKF
+(temperatures, conductance and thermal-mass scales, pose offset) fed the applied fan
+duties: the lambda that moves on purpose is in its process model.
+
+Failures never raise: the previous plan shifted to now (``FALLBACK_SHIFTED``), else zero
+heating with the fans at full duty (``FALLBACK_ZERO``: cooling is the safe side).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from tcawrist.control.base import Reference, Status, StepRecord
+from tcawrist.control.fan_estimator import FanThermalEkf
+from tcawrist.control.fan_guard import DEFAULT_FAN_CREDIT, DEFAULT_SPIN_UP_FACTOR, FanGuard
+from tcawrist.control.nmpc_config import AngleUnit, QpSolver
+from tcawrist.control.nmpc_qp import DenseQp, QpError
+from tcawrist.interfaces import PlantSpec
+from tcawrist.model.compiled import BufferedFunction
+from tcawrist.model.fan import FanModel
+from tcawrist.model.statics import check_model, static_function
+from tcawrist.model.thermal import ThermalStep
+from tcawrist.model.wrist import WristModel
+
+__all__ = ["FanNmpcConfig", "FanNmpcController", "lag_matrix"]
+
+
+@dataclass(frozen=True)
+class FanNmpcConfig:
+    """Settings of :class:`FanNmpcController` (module docstring; SI units, degrees for Q).
+
+    Attributes
+    ----------
+    step_s, prediction_steps, control_steps
+        Grid step ``h`` (s), prediction horizon ``p`` and control horizon ``N <= p``
+        (heater and fan moves alike; held after ``N``).
+    q_weight, r_weight, s_weight, angle_unit
+        Tracking, heater variation and heater magnitude weights, as
+        :class:`~tcawrist.control.nmpc_config.NmpcConfig`.
+    fan_weight
+        ``S_f`` on ``w^2`` of every fan at every stage (``w = v^m``; 1 at full duty).
+    fan_rate_weight
+        ``R_f`` on the change of ``w`` between moves.
+    max_power_W, max_temperature_C
+        Heater bound and temperature limit; ``None``: the parameter set's.
+    guard_conductance_scale
+        The loop guard's model-error scale (``FanGuard.for_model_error``: ``1 - e``).
+    guard_credit, guard_spin_up_factor
+        The loop guard's fan credit and spin-up factor (planning inside that guard).
+    guard_margin_K
+        The predicted guard temperature stays this far below the limit (K): covers the
+        linearisation and the guard's instant spin-down.
+    sqp_iterations, sqp_tolerance, timeout_s
+        As :class:`~tcawrist.control.nmpc_config.NmpcConfig` (1 = real-time iteration).
+    output_bias_time_s
+        Low-pass time constant of the output disturbance (s); 0 disables it.
+    ekf_process_std_K, ekf_measurement_std_deg
+        EKF noise levels.
+    adaptive
+        Learn the thermal-mass scale as well (``nmpc-adaptive``'s estimator) and predict
+        with the learned scales.
+    qp_solver
+        QP solver.
+    """
+
+    step_s: float = 0.4
+    prediction_steps: int = 30
+    control_steps: int = 10
+    q_weight: tuple[float, float] = (25.0, 25.0)
+    r_weight: tuple[float, float, float] = (0.5, 0.5, 0.5)
+    s_weight: tuple[float, float, float] = (0.1, 0.1, 0.1)
+    fan_weight: float = 1.0
+    fan_rate_weight: float = 1.0
+    angle_unit: AngleUnit = AngleUnit.DEG
+    max_power_W: float | None = None  # noqa: N815
+    max_temperature_C: float | None = None  # noqa: N815
+    guard_conductance_scale: float = 1.0
+    guard_credit: float = DEFAULT_FAN_CREDIT
+    guard_spin_up_factor: float = DEFAULT_SPIN_UP_FACTOR
+    guard_margin_K: float = 1.0  # noqa: N815
+    sqp_iterations: int = 1
+    sqp_tolerance: float = 1e-4
+    timeout_s: float = 0.05
+    output_bias_time_s: float = 2.0
+    ekf_process_std_K: float = 0.05  # noqa: N815
+    ekf_measurement_std_deg: float = 0.1
+    adaptive: bool = True
+    qp_solver: QpSolver = QpSolver.DAQP
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "angle_unit", AngleUnit(self.angle_unit))
+        object.__setattr__(self, "qp_solver", QpSolver(self.qp_solver))
+        if not (math.isfinite(self.step_s) and self.step_s > 0):
+            raise ValueError(f"FanNmpcConfig.step_s must be > 0 s, got {self.step_s}")
+        if self.prediction_steps < 1 or not 1 <= self.control_steps <= self.prediction_steps:
+            raise ValueError("FanNmpcConfig: need 1 <= control_steps <= prediction_steps, got "
+                             f"N = {self.control_steps}, p = {self.prediction_steps}")
+        for name, n in (("q_weight", 2), ("r_weight", 3), ("s_weight", 3)):
+            w = getattr(self, name)
+            if len(w) != n or any(not v >= 0 for v in w):
+                raise ValueError(f"FanNmpcConfig.{name} must be {n} weights >= 0, got {w!r}")
+        for name in ("fan_weight", "fan_rate_weight", "guard_margin_K", "output_bias_time_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"FanNmpcConfig.{name} must be finite and >= 0, got {v}")
+        if self.fan_weight + self.fan_rate_weight <= 0:
+            raise ValueError("FanNmpcConfig: fan_weight or fan_rate_weight must be > 0 (the "
+                             "QP needs a positive definite Hessian in the fan moves)")
+        if not 0 < self.guard_conductance_scale <= 1:
+            raise ValueError(f"FanNmpcConfig.guard_conductance_scale must be in (0, 1], got "
+                             f"{self.guard_conductance_scale}")
+        if not 0 <= self.guard_credit <= 1:
+            raise ValueError(f"FanNmpcConfig.guard_credit must be in [0, 1], got "
+                             f"{self.guard_credit}")
+        if self.sqp_iterations < 1 or not self.timeout_s > 0:
+            raise ValueError("FanNmpcConfig: sqp_iterations >= 1 and timeout_s > 0 needed")
+        if self.max_power_W is not None and not self.max_power_W > 0:
+            raise ValueError(f"FanNmpcConfig.max_power_W must be > 0 W, got "
+                             f"{self.max_power_W}")
+        if not (self.ekf_process_std_K > 0 and self.ekf_measurement_std_deg > 0):
+            raise ValueError("FanNmpcConfig: EKF noise levels must be > 0")
+
+    @property
+    def horizon_s(self) -> float:
+        """Prediction horizon (s)."""
+        return self.step_s * self.prediction_steps
+
+
+def lag_matrix(h: float, tau: float, p: int) -> tuple[np.ndarray, np.ndarray]:
+    """The exact ZOH first-order lag of a held input over ``p`` grid steps of ``h``.
+
+    With ``x_{k+1} = w_k + (x_k - w_k) e`` (``e = exp(-h/tau)``), the mean of ``x`` over step
+    ``k`` is ``x_bar_k = w_k + (x_k - w_k) rho`` (``rho = (1 - e) tau / h``).
+
+    Returns
+    -------
+    Gam : ndarray (p, p)
+        ``x_bar = free x_0 + Gam w`` (lower triangular).
+    free : ndarray (p,)
+        ``rho e^k``. With ``tau = 0``: ``Gam = I`` and ``free = 0``.
+    """
+    if tau <= 0:
+        return np.eye(p), np.zeros(p)
+    e = math.exp(-h / tau)
+    rho = (-math.expm1(-h / tau)) * tau / h
+    k = np.arange(p)
+    d = k[:, None] - k[None, :]  # k - l
+    Gam = np.where(d > 0, rho * (1.0 - e) * e ** np.maximum(d - 1, 0), 0.0)
+    Gam[k, k] = 1.0 - rho
+    return Gam, rho * e ** k
+
+
+class _Chain:
+    """Exact bilinear thermal prediction of 3 channels along a linearisation point, with
+    its Jacobians in the heater and fan moves (module docstring)."""
+
+    def __init__(self, h: float, ambient: float, p: int, N: int, gains: np.ndarray,
+                 mix: np.ndarray, Gam: np.ndarray, free: np.ndarray, E1: np.ndarray) -> None:
+        self.h, self.ambient, self.p, self.N = h, ambient, p, N
+        self.gains, self.mix = gains, mix  # (3,), (3, nf)
+        self.Gam, self.free = Gam, free
+        self.GamE = Gam @ E1  # d w_bar / d w moves (p, N)
+        self.E1 = E1
+        self._tril = np.tril(np.ones((p, p), dtype=bool))[:, :, None]
+
+    def run(self, lam: np.ndarray, cth: np.ndarray, T0: np.ndarray, g0: np.ndarray,
+            P: np.ndarray, W: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Temperatures at stages 1..p (p, 3) and ``dT/dP moves`` (p, N, 3: own channel)
+        and ``dT/dw moves`` (p, 3, N, nf) at stage inputs ``P`` (p, 3), ``W`` (p, nf)."""
+        wbar = np.clip(self.free[:, None] * g0[None, :] + self.Gam @ W, 0.0, 1.0)
+        mu = 1.0 + self.gains * (wbar @ self.mix.T)  # (p, 3)
+        r = self.h * lam / cth
+        la = -r * mu
+        a = np.exp(la)
+        lm = lam * mu
+        b = -np.expm1(la) / lm
+        S = np.cumsum(la, axis=0)
+        L = np.where(self._tril, np.exp(S[:, None, :] - S[None, :, :]), 0.0)  # (r, j, i)
+        dT0 = np.asarray(T0, float) - self.ambient
+        dT = np.exp(S) * dT0 + np.einsum("rji,ji->ri", L, b * P)  # stages 1..p
+        dT_start = np.vstack([dT0[None, :], dT[:-1]])  # stage j's initial rise
+        da = -r * a
+        db = (r * a * lm - (1.0 - a) * lam) / (lm * lm)
+        c = da * dT_start + db * P  # d T_{j+1} / d mu_j
+        KP = np.einsum("rji,jn->rni", L * b[None, :, :], self.E1)  # (p, N, 3)
+        Kmu = np.einsum("rji,jn->rin", L * c[None, :, :], self.GamE)  # (p, 3, N)
+        KW = Kmu[:, :, :, None] * (self.gains[:, None] * self.mix)[None, :, None, :]
+        return self.ambient + dT, KP, KW
+
+
+class FanNmpcController:
+    """NMPC of heater powers and fan duties (module docstring).
+
+    Parameters
+    ----------
+    model
+        The controller's model, derived variant, with a ``[fan]`` section.
+    config
+        Settings (default :class:`FanNmpcConfig()`).
+    dt
+        Control period (s).
+    failure
+        Test hook: returning True for ``t`` makes that solve fail.
+
+    Attributes
+    ----------
+    preview_times : ndarray (p,)
+        Offsets (s) of the stages at which the controller wants ``Reference.preview``.
+    guard : FanGuard
+        The controller's copy of the loop's guard (what it plans inside).
+    """
+
+    def __init__(self, model: WristModel, config: FanNmpcConfig | None = None,
+                 dt: float = 0.1, *, failure: Callable[[float], bool] | None = None) -> None:
+        check_model(model)
+        fan = FanModel.of(model.params)
+        if fan is None:
+            raise ValueError(f"FanNmpcController: parameter set {model.params.name!r} has no "
+                             f"[fan] section; use NmpcController")
+        if not dt > 0:
+            raise ValueError(f"FanNmpcController: dt must be > 0 s, got {dt}")
+        cfg = config or FanNmpcConfig()
+        self.model, self.config, self.dt, self.fan = model, cfg, float(dt), fan
+        self.failure = failure
+        self.nf = nf = fan.count
+        p, N, h = cfg.prediction_steps, cfg.control_steps, cfg.step_s
+        self.p, self.N = p, N
+        params = model.params
+        self.thermal = ThermalStep.of(params, h)
+        self.max_power = np.full(3, params.max_power_W if cfg.max_power_W is None
+                                 else float(cfg.max_power_W))
+        self.max_duty = np.ones(nf)
+        t_max = (params.supply.max_temperature_C if cfg.max_temperature_C is None
+                 else float(cfg.max_temperature_C))
+        self.temperature_limit = t_max - cfg.guard_margin_K
+        # the loop's guard, mirrored
+        g = cfg.guard_conductance_scale
+        self.guard = FanGuard(params, self.dt, 0.0, g, g, credit=cfg.guard_credit,
+                              spin_up_factor=cfg.guard_spin_up_factor)
+        self.estimator = FanThermalEkf(
+            model, self.dt, process_std_K=cfg.ekf_process_std_K,
+            measurement_std_deg=cfg.ekf_measurement_std_deg,
+            estimate_thermal_mass=cfg.adaptive, conductance_std=0.35, thermal_mass_std=0.35,
+            conductance_rate_std=0.004, thermal_mass_rate_std=0.004)
+        # move blocking and the fans' lags over the grid
+        E1 = np.zeros((p, N))
+        E1[np.arange(p), np.minimum(np.arange(p), N - 1)] = 1.0
+        self.E1 = E1
+        gains, mix = fan.channel_gains, fan.mixing
+        Gam, free = lag_matrix(h, fan.spin_up_s, p)
+        Gam_g, free_g = lag_matrix(h, fan.spin_up_s * cfg.guard_spin_up_factor, p)
+        self._model_chain = _Chain(h, self.thermal.ambient, p, N, gains, mix, Gam, free, E1)
+        self._guard_chain = _Chain(h, self.thermal.ambient, p, N, cfg.guard_credit * gains,
+                                   mix, Gam_g, free_g, E1)
+        self._guard_lam = self.thermal.lam * g
+        self._guard_cth = self.thermal.c_th * g
+        # cost: x = [P moves (N x 3) row-major, w moves (N x nf) row-major]
+        nP, nW = 3 * N, nf * N
+        self.n = nP + nW
+        DP = np.eye(nP) - np.eye(nP, k=-3)
+        DW = np.eye(nW) - np.eye(nW, k=-nf)
+        EP = np.kron(E1, np.eye(3))
+        EW = np.kron(E1, np.eye(nf))
+        Rb = np.tile(np.asarray(cfg.r_weight, float), N)
+        Sb = np.tile(np.asarray(cfg.s_weight, float), p)
+        H = np.zeros((self.n, self.n))
+        H[:nP, :nP] = 2 * (DP.T @ (Rb[:, None] * DP) + EP.T @ (Sb[:, None] * EP))
+        H[nP:, nP:] = 2 * (cfg.fan_rate_weight * DW.T @ DW + cfg.fan_weight * EW.T @ EW)
+        self.H_reg = H
+        D = np.zeros((self.n, self.n))
+        D[:nP, :nP], D[nP:, nP:] = DP, DW
+        Rall = np.concatenate([Rb, np.full(nW, cfg.fan_rate_weight)])
+        self._DRt = D.T * Rall[None, :]  # D' diag(R): the gradient of the first variation
+        self._w_rows = np.tile(cfg.angle_unit.scale * np.sqrt(np.asarray(cfg.q_weight, float)),
+                               p)
+        self._static = BufferedFunction(static_function(p))
+        self._static1 = BufferedFunction(static_function(1))
+        self._p_vec = np.asarray(model.p, float)
+        self.qp = DenseQp(self.n, 3 * p, cfg.qp_solver)
+        self._lbx = np.zeros(self.n)
+        self._set_bounds()
+        self.preview_times = h * np.arange(1, p + 1)
+        self.realtime = False
+        self.reset()
+
+    def _set_bounds(self) -> None:
+        w_max = self.max_duty ** self.fan.exponent
+        self._ubx = np.concatenate([np.tile(self.max_power, self.N), np.tile(w_max, self.N)])
+
+    def __repr__(self) -> str:
+        c = self.config
+        return (f"FanNmpcController({self.model!r}, fans={self.nf}, h={c.step_s:g} s, "
+                f"p={c.prediction_steps}, N={c.control_steps})")
+
+    # ------------------------------------------------------------------ loop hooks
+    def attach(self, spec: PlantSpec) -> None:
+        """Plan within the plant's limits (heater powers, fan duties); wall-clock budget only
+        in real time."""
+        if spec.n_fans != self.nf or spec.n_heaters != 3:
+            raise ValueError(f"FanNmpcController: the plant has {spec.n_heaters} heaters and "
+                             f"{spec.n_fans} fans, the model 3 and {self.nf}")
+        lim = np.asarray(spec.max_power_W, float)
+        self.max_power = np.minimum(self.max_power, lim[:3])
+        self.max_duty = np.minimum(1.0, lim[3:])
+        self.guard.set_power_limits(lim)
+        self._set_bounds()
+        self.realtime = bool(spec.realtime)
+
+    def applied(self, u: np.ndarray) -> None:
+        """What the plant applied in the period just commanded (heater W, fan duties)."""
+        self._u_sent = np.array(u, dtype=float).reshape(3 + self.nf)
+
+    def seed_temperatures(self, temperatures: np.ndarray) -> None:
+        """Start the estimate (and the guard copy) from ``temperatures`` (°C)."""
+        self.estimator.reset(np.asarray(temperatures, float))
+        self.guard.reset(np.asarray(temperatures, float))
+
+    def reset(self) -> None:
+        """Forget the plan, the estimates and the last input."""
+        self.estimator.reset()
+        self.guard.reset()
+        self._plan: np.ndarray | None = None  # moves (N x (3 + nf)): P then w
+        self._plan_t = 0.0
+        self._u_sent: np.ndarray | None = None
+        self._residual = np.zeros(2)
+        self._bias = np.zeros(2)
+
+    def shifted_plan(self, t: float) -> np.ndarray | None:
+        """The last plan's moves (N x (3 + nf); heaters W, fan gain fractions) at the stages
+        of a horizon starting at ``t``, or None."""
+        if self._plan is None:
+            return None
+        h = self.config.step_s
+        elapsed = t - self._plan_t
+        if elapsed < -1e-9 or elapsed >= self.config.horizon_s:
+            return None
+        idx = np.floor((elapsed + h * np.arange(self.N)) / h + 1e-9).astype(int)
+        return self._plan[np.minimum(idx, self.N - 1)]
+
+    # ------------------------------------------------------------------ the QP
+    def _jacobian(self, KP: np.ndarray, KW: np.ndarray) -> np.ndarray:
+        """``dT/dU`` (p, 3, n) from the chain's per-channel heater and fan Jacobians."""
+        p, N, nf = self.p, self.N, self.nf
+        JP = np.zeros((p, 3, N, 3))
+        idx = np.arange(3)
+        JP[:, idx, :, idx] = KP.transpose(2, 0, 1)
+        return np.concatenate([JP.reshape(p, 3, 3 * N), KW.reshape(p, 3, N * nf)], axis=2)
+
+    def _reference(self, reference: Reference) -> np.ndarray:
+        p = self.p
+        if reference.preview is None:
+            th, ph = reference.theta, reference.phi
+            return np.tile([th * math.cos(ph), th * math.sin(ph)], (p, 1))
+        pv = np.asarray(reference.preview, dtype=float)
+        if pv.shape != (p, 2):
+            raise ValueError(f"FanNmpcController: Reference.preview must have shape ({p}, 2),"
+                             f" got {pv.shape}")
+        return np.column_stack([pv[:, 0] * np.cos(pv[:, 1]), pv[:, 0] * np.sin(pv[:, 1])])
+
+    def _qp(self, T0: np.ndarray, g0: np.ndarray, Tg0: np.ndarray, gg0: np.ndarray,
+            U: np.ndarray, ref: np.ndarray, u_prev: np.ndarray, bias: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+        """H, g, A, ub_a of the QP linearised at the moves ``U`` (N x (3 + nf)), and the
+        predicted temperatures and cost there."""
+        p, N, nf = self.p, self.N, self.nf
+        Pst, Wst = self.E1 @ U[:, :3], self.E1 @ U[:, 3:]
+        s = self.estimator.conductance_scale
+        m = self.estimator.thermal_mass_scale
+        T, KP, KW = self._model_chain.run(s * self.thermal.lam, m * self.thermal.c_th, T0,
+                                          g0, Pst, Wst)
+        Tg, KPg, KWg = self._guard_chain.run(self._guard_lam, self._guard_cth, Tg0, gg0,
+                                             Pst, Wst)
+        # dT/dU (3p x n): heater moves act on their own channel only
+        J_T = self._jacobian(KP, KW)
+        _, z, dz = self._static(T.T, self._p_vec)
+        z = z.T + bias
+        Cz = dz.reshape(2, p, 3).transpose(1, 0, 2)
+        Jz = np.matmul(Cz, J_T).reshape(2 * p, self.n)
+        J = self._w_rows[:, None] * Jz
+        e = self._w_rows * (z - ref).ravel()
+        Uf = np.concatenate([U[:, :3].ravel(), U[:, 3:].ravel()])
+        r0 = e - J @ Uf
+        H = 2 * (J.T @ J) + self.H_reg
+        dprev = np.zeros(self.n)
+        dprev[:3] = u_prev[:3]
+        dprev[3 * N:3 * N + nf] = u_prev[3:]
+        grad = 2 * (J.T @ r0) - 2 * self._DRt @ dprev
+        # guard temperatures: Tg + Ag (x - Uf) <= limit, relaxed to the zero-heating point
+        Ag = self._jacobian(KPg, KWg).reshape(3 * p, self.n)
+        base = Ag @ Uf
+        rhs = self.temperature_limit - Tg.ravel() + base
+        at_zero = base - Ag[:, :3 * N] @ Uf[:3 * N]  # heaters off, fans as planned
+        ub = np.maximum(rhs, at_zero + 1e-9)
+        cost = float(e @ e)
+        return H, grad, Ag, ub, T, cost
+
+    # ------------------------------------------------------------------ one step
+    def __call__(self, t: float, measurement: tuple[float, float],
+                 reference: Reference) -> StepRecord:
+        """Heater powers (W) and fan duties for the period starting at ``t``."""
+        start = time.perf_counter()
+        cfg = self.config
+        ref = self._reference(reference)
+        if self._u_sent is not None:
+            self.guard.advance(self._u_sent)
+        T = self.estimator.update(self._u_sent, measurement)
+        th_m, ph_m = float(measurement[0]), float(measurement[1])
+        z_meas = np.array([th_m * math.cos(ph_m), th_m * math.sin(ph_m)])
+        z_model = self._static1(T, self._p_vec)[1].ravel()
+        offset = self.estimator.output_offset
+        if cfg.output_bias_time_s > 0:
+            alpha = self.dt / (cfg.output_bias_time_s + self.dt)
+            self._residual += alpha * (z_meas - z_model - offset - self._residual)
+        self._bias = offset + self._residual
+        mexp = self.fan.exponent
+        u_prev = (np.zeros(3 + self.nf) if self._u_sent is None else self._u_sent.copy())
+        u_prev[3:] = np.clip(u_prev[3:], 0.0, 1.0) ** mexp
+        warm = self.shifted_plan(t)
+        U = np.tile(u_prev, (self.N, 1)) if warm is None else warm.copy()
+        g0 = np.clip(self.estimator.fan_speeds, 0.0, 1.0) ** mexp
+        gg0 = np.clip(self.guard.fan_speed_bound, 0.0, 1.0) ** mexp
+        Tg0 = self.guard.temperatures
+        extra: dict = {"temperatures_C": T.copy(), "bias_rad": self._bias.copy(),
+                       "fan_speeds": self.estimator.fan_speeds.copy()}
+        try:
+            if self.failure is not None and self.failure(t):
+                raise QpError("injected failure")
+            for it in range(1, cfg.sqp_iterations + 1):  # noqa: B007
+                H, grad, A, ub, Tpred, cost = self._qp(T, g0, Tg0, gg0, U, ref, u_prev,
+                                                       self._bias)
+                res = self.qp.solve(H, grad, A, ub, self._lbx, self._ubx,
+                                    np.concatenate([U[:, :3].ravel(), U[:, 3:].ravel()]))
+                x = res.x
+                new = np.column_stack([x[:3 * self.N].reshape(self.N, 3),
+                                       x[3 * self.N:].reshape(self.N, self.nf)])
+                step = float(np.max(np.abs(new - U)))
+                U = new
+                if step < cfg.sqp_tolerance or (
+                        self.realtime and time.perf_counter() - start > cfg.timeout_s):
+                    break
+            if self.realtime and time.perf_counter() - start > cfg.timeout_s:
+                raise TimeoutError(f"solve exceeded timeout_s = {cfg.timeout_s:g} s")
+            U = np.clip(U, 0.0, np.concatenate([self.max_power, self.max_duty ** mexp]))
+            self._plan, self._plan_t = U, t
+            move = U[0].copy()
+            status = Status.OK
+            extra["predicted_temperatures_C"] = Tpred
+            extra["cost"] = cost
+            iterations = it
+        except Exception as exc:  # noqa: BLE001 -- a controller must never crash the loop
+            extra["error"] = f"{type(exc).__name__}: {exc}"
+            iterations = 0
+            shifted = self.shifted_plan(t)
+            if shifted is None:
+                status = Status.FALLBACK_ZERO
+                move = np.concatenate([np.zeros(3), self.max_duty ** mexp])
+            else:
+                status, move = Status.FALLBACK_SHIFTED, shifted[0].copy()
+        if not np.all(np.isfinite(move)):
+            status = Status.FALLBACK_ZERO
+            move = np.concatenate([np.zeros(3), self.max_duty ** mexp])
+        heat = np.minimum(np.clip(move[:3], 0.0, self.max_power), self.guard.limit())
+        duty = np.clip(np.clip(move[3:], 0.0, 1.0) ** (1.0 / mexp), 0.0, self.max_duty)
+        u = np.concatenate([heat, duty])
+        self._u_sent = u
+        return StepRecord(u=u, status=status, solve_time_s=time.perf_counter() - start,
+                          iterations=iterations, extra=extra)
