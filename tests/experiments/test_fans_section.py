@@ -47,7 +47,7 @@ def _section(quick: bool = False) -> fx.FanSection:
                         {"topview_rmse_deg": 1.0 * sp, "topview_me_deg": 2.0 * sp,
                          "theta_rmse_deg": 0.5, "n_samples": 10},
                         140.0, 200.0 / sp, 5.0 * fans, 0.3 * fans, 0, 0, _data())
-    return fx.FanSection("calibrated", FanParams(), bound, bw, tr, quick, 1 if quick else 2)
+    return fx.FanSection("calibrated", FanParams(), bound, bw, tr, quick, 2)
 
 
 def test_every_number_of_fans_json_has_a_provenance() -> None:
@@ -83,7 +83,14 @@ def test_the_formatter_marks_every_number_and_names_the_bounds() -> None:
     bw = next(r for r in md.splitlines() if r.startswith("| NMPC |"))
     assert "0.0500 ᵖ" in bw and "0.1000 ᵖ" in bw and "2.00x" in bw and "90 %" in bw
     assert "![fans_top](figures/fans_top.png)" in md
-    assert "second cycle" in md
+    assert "2 cycles after the 30 s lead-in, metrics and energy over the last" in md
+    # under --quick: no gain search, no PID bandwidth: neither row is shown
+    quick = fx.FanSection("calibrated", FanParams(), fx.FanBoundResult(
+        "calibrated", 0.7, FanBoundReport("calibrated", 15.0, 3.0, 0.7, 0.0661, 0.1114, 0.1778,
+                                          math.nan, math.nan), {}),
+        {("nmpc", True): _section().bandwidth[("nmpc", True)]}, {}, True, 2)
+    md = fx.format_fan_section(quick)
+    assert "needed for" not in md and "| PID |" not in md and "| NMPC |" in md
 
 
 def test_fan_energy_is_held_input_times_period() -> None:
@@ -120,7 +127,7 @@ def test_the_plan_holds_a_small_quick_section() -> None:
     quick = [t for t in plan(True) if isinstance(t, fx.FAN_TASK_TYPES)]
     full = [t for t in plan(False) if isinstance(t, fx.FAN_TASK_TYPES)]
     assert len(quick) == 1 + 2 + 8 and len(full) == 1 + 4 + 36
-    assert all(t.cycles == 1 for t in quick if isinstance(t, fx.FanTrackTask))
+    assert all(t.cycles == 2 for t in quick + full if isinstance(t, fx.FanTrackTask))
     assert {fx.fan_variant(k).drives_fans for k in fx.FAN_CONTROLLERS.values()} == {True}
 
 

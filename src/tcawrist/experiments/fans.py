@@ -364,7 +364,9 @@ def plan_fans(preset: str, quick: bool = False, max_gain: float | None = FAN_GAI
     """The section's tasks, longest first; none where a controller has no fan variant.
 
     ``quick``: the NMPC's bandwidth only (25 % bracket), the circle only at the paper's
-    period and 3x faster, one cycle per run, no search of the gain for 0.12 Hz.
+    period and 3x faster, no search of the gain for 0.12 Hz. Every tracking run has two
+    cycles, the metrics over the second (the LP bound is that of the periodic regime; a
+    first cycle after the hold starts from the hold's temperatures and can beat it).
     """
     if not fans_available():
         return ()
@@ -379,7 +381,7 @@ def plan_fans(preset: str, quick: bool = False, max_gain: float | None = FAN_GAI
             for lab in FAN_CONTROLLERS:
                 for fans in (False, True):
                     tasks.append(FanTrackTask(preset, FanTrackKey(lab, fans, traj, sp),
-                                              max_gain, 1 if quick else 2))
+                                              max_gain, 2))
     tasks.insert(0, FanBoundTask(preset, max_gain, speeds, None if quick else 0.12))
     return tuple(tasks)
 
@@ -412,8 +414,7 @@ class FanSection:
         if bound is None and not bw and not tr:
             return None
         _, pf = _sets(preset, max_gain)
-        return cls(preset, pf.fan, bound, bw, dict(sorted(tr.items())), quick,
-                   1 if quick else 2)
+        return cls(preset, pf.fan, bound, bw, dict(sorted(tr.items())), quick, 2)
 
     def track(self, label: str, fans: bool, trajectory: str, speedup: int
               ) -> FanTrackResult | None:
@@ -521,8 +522,9 @@ def format_fan_section(sec: FanSection, figures: Sequence[str] = ()) -> str:
           f"have their own spread and airflow coupling. "
           + ", ".join(f"`{lab}` = {k.value} (with fans {_kind(lab, True).value})"
                       for lab, k in FAN_CONTROLLERS.items())
-          + f". Metrics over the {'only' if sec.cycles == 1 else 'second'} cycle after the "
-          f"{LEAD_IN_S:g} s lead-in; the numbers are in `fans.json` with their provenance.\n"]
+          + f". Each tracking run has {sec.cycles} cycles after the {LEAD_IN_S:g} s lead-in, "
+          f"metrics and energy over the last; the numbers are in `fans.json` with their "
+          f"provenance.\n"]
     b = sec.bound
     if b is not None:
         r = b.report
@@ -531,9 +533,10 @@ def format_fan_section(sec: FanSection, figures: Sequence[str] = ()) -> str:
             [("passive cooling", _n(r.passive_limit_Hz, "bound/passive_limit_Hz", 4)),
              (f"fans, g_max = {g:g}", _n(r.fan_limit_Hz, "bound/fan_limit_Hz", 4)),
              ("instant cooling (any fan)", _n(r.limit_instant_cooling_Hz,
-                                              "bound/limit_instant_cooling_Hz", 4)),
-             (f"g_max needed for {r.target_Hz:g} Hz", _n(r.gain_for_target,
-                                                         "bound/gain_for_target", 3))]), ""]
+                                              "bound/limit_instant_cooling_Hz", 4))]
+            + ([(f"g_max needed for {r.target_Hz:g} Hz", _n(r.gain_for_target,
+                                                            "bound/gain_for_target", 3))]
+               if math.isfinite(r.target_Hz) else [])), ""]
     if sec.bandwidth:
         rows = []
         for lab in FAN_CONTROLLERS:
@@ -543,6 +546,8 @@ def format_fan_section(sec: FanSection, figures: Sequence[str] = ()) -> str:
                 cells.append("–" if res is None else _n(
                     res.frequency_Hz, f"bandwidth/{lab}/{_cooling(fans)}/frequency_Hz", 4))
             p, f_ = sec.bandwidth.get((lab, False)), sec.bandwidth.get((lab, True))
+            if p is None and f_ is None:
+                continue
             gain = (f"{f_.frequency_Hz / p.frequency_Hz:.2f}x" if p and f_ and p.frequency_Hz > 0
                     else "–")
             share = (f"{100 * f_.frequency_Hz / b.report.fan_limit_Hz:.0f} %"
