@@ -203,31 +203,35 @@ class _Chain:
         self.Gam, self.free = Gam, free
         self.GamE = Gam @ E1  # d w_bar / d w moves (p, N)
         self.E1 = E1
-        self._tril = np.tril(np.ones((p, p), dtype=bool))[:, :, None]
+        self._tril = np.tril(np.ones((p, p)))[None, :, :]
+        self._gm = gains[:, None] * mix  # (3, nf)
 
     def run(self, lam: np.ndarray, cth: np.ndarray, T0: np.ndarray, g0: np.ndarray,
             P: np.ndarray, W: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Temperatures at stages 1..p (p, 3) and ``dT/dP moves`` (p, N, 3: own channel)
-        and ``dT/dw moves`` (p, 3, N, nf) at stage inputs ``P`` (p, 3), ``W`` (p, nf)."""
-        wbar = np.clip(self.free[:, None] * g0[None, :] + self.Gam @ W, 0.0, 1.0)
-        mu = 1.0 + self.gains * (wbar @ self.mix.T)  # (p, 3)
-        r = self.h * lam / cth
+        """Temperatures at stages 1..p (p, 3), ``dT/dP moves`` (3, p, N: own channel) and
+        ``dT/dw moves`` (p, 3, N, nf) at stage inputs ``P`` (p, 3), ``W`` (p, nf)."""
+        wbar = self.free[:, None] * g0[None, :] + self.Gam @ W
+        np.clip(wbar, 0.0, 1.0, out=wbar)
+        mu = 1.0 + self.gains[:, None] * (self.mix @ wbar.T)  # (3, p): channel first
+        r = (self.h * lam / cth)[:, None]
         la = -r * mu
         a = np.exp(la)
-        lm = lam * mu
+        lm = lam[:, None] * mu
         b = -np.expm1(la) / lm
-        S = np.cumsum(la, axis=0)
-        L = np.where(self._tril, np.exp(S[:, None, :] - S[None, :, :]), 0.0)  # (r, j, i)
+        S = np.cumsum(la, axis=1)
+        L = np.exp(S[:, :, None] - S[:, None, :])  # (i, r, j): prod of a_{j+1..r}
+        L *= self._tril
         dT0 = np.asarray(T0, float) - self.ambient
-        dT = np.exp(S) * dT0 + np.einsum("rji,ji->ri", L, b * P)  # stages 1..p
-        dT_start = np.vstack([dT0[None, :], dT[:-1]])  # stage j's initial rise
+        Pt = P.T
+        dT = np.exp(S) * dT0[:, None] + (L @ (b * Pt)[:, :, None])[:, :, 0]  # (3, p)
+        dT_start = np.concatenate([dT0[:, None], dT[:, :-1]], axis=1)
         da = -r * a
-        db = (r * a * lm - (1.0 - a) * lam) / (lm * lm)
-        c = da * dT_start + db * P  # d T_{j+1} / d mu_j
-        KP = np.einsum("rji,jn->rni", L * b[None, :, :], self.E1)  # (p, N, 3)
-        Kmu = np.einsum("rji,jn->rin", L * c[None, :, :], self.GamE)  # (p, 3, N)
-        KW = Kmu[:, :, :, None] * (self.gains[:, None] * self.mix)[None, :, None, :]
-        return self.ambient + dT, KP, KW
+        db = (r * a * lm - (1.0 - a) * lam[:, None]) / (lm * lm)
+        c = da * dT_start + db * Pt  # d T_{j+1} / d mu_j, (3, p)
+        KP = (L * b[:, None, :]) @ self.E1  # (3, p, N)
+        Kmu = (L * c[:, None, :]) @ self.GamE  # (3, p, N)
+        KW = Kmu.transpose(1, 0, 2)[:, :, :, None] * self._gm[None, :, None, :]
+        return self.ambient + dT.T, KP, KW
 
 
 class FanNmpcController:
@@ -385,7 +389,7 @@ class FanNmpcController:
         p, N, nf = self.p, self.N, self.nf
         JP = np.zeros((p, 3, N, 3))
         idx = np.arange(3)
-        JP[:, idx, :, idx] = KP.transpose(2, 0, 1)
+        JP[:, idx, :, idx] = KP
         return np.concatenate([JP.reshape(p, 3, 3 * N), KW.reshape(p, 3, N * nf)], axis=2)
 
     def _reference(self, reference: Reference) -> np.ndarray:
