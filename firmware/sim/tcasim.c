@@ -7,6 +7,7 @@
  *
  *   send  <ms> <hex>   queue bytes for USART0 (host link)
  *   imu   <ms> <hex>   queue bytes for USART1 (N100 link)
+ *   imu2, imu3 <ms> <hex>  the same for USART2, USART3 (an arm's modules 2 and 3)
  * (simavr delivers queued bytes at the configured baud rate; the harness only
  * follows the UART's XON/XOFF fifo flow control.)
  *   probe <ms>         print "probe <ms> <OCR of channels 0..11>"
@@ -46,7 +47,8 @@
 #define MAX_EVENTS 4096
 
 typedef struct {
-    char kind; /* 's' send, 'i' imu, 'p' probe, 'e' end, 't' timers, 'x' ext, 'q' square */
+    char kind; /* 's' send, 'i'/'2'/'3' imu (USART1/2/3), 'p' probe, 'e' end, 't' timers,
+                  'x' ext, 'q' square, 'w' poke */
     uint64_t cycle;
     uint32_t ms;
     uint8_t *data;
@@ -256,6 +258,8 @@ static int parse_script(const char *path)
             }
             continue;
         }
+        if (strcmp(kind, "imu2") == 0 || strcmp(kind, "imu3") == 0)
+            e->kind = kind[3];
         if (strcmp(kind, "timers") == 0) {
             e->kind = 't';
             e->n = 0;
@@ -287,7 +291,7 @@ static int parse_script(const char *path)
 
 int main(int argc, char **argv)
 {
-    static feeder_t host, imu;
+    static feeder_t host, imu, imu2, imu3;
     elf_firmware_t fw;
     memset(&fw, 0, sizeof fw);
     if (argc < 3 || elf_read_firmware(argv[1], &fw) != 0 || parse_script(argv[2]) != 0) {
@@ -308,13 +312,17 @@ int main(int argc, char **argv)
     uint32_t flags = 0;
     avr_ioctl(avr, AVR_IOCTL_UART_SET_FLAGS('0'), &flags);
     avr_ioctl(avr, AVR_IOCTL_UART_SET_FLAGS('1'), &flags);
+    avr_ioctl(avr, AVR_IOCTL_UART_SET_FLAGS('2'), &flags);
+    avr_ioctl(avr, AVR_IOCTL_UART_SET_FLAGS('3'), &flags);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT),
                             uart0_out, NULL);
     host.input = avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT);
     imu.input = avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('1'), UART_IRQ_INPUT);
-    const char names[2] = {'0', '1'};
-    feeder_t *feeders[2] = {&host, &imu};
-    for (int k = 0; k < 2; k++) {
+    imu2.input = avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('2'), UART_IRQ_INPUT);
+    imu3.input = avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('3'), UART_IRQ_INPUT);
+    const char names[4] = {'0', '1', '2', '3'};
+    feeder_t *feeders[4] = {&host, &imu, &imu2, &imu3};
+    for (int k = 0; k < 4; k++) {
         feeders[k]->xon = 1;
         avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ(names[k]),
                                               UART_IRQ_OUT_XON), on_xon, feeders[k]);
@@ -335,6 +343,10 @@ int main(int argc, char **argv)
                 feeder_push(&host, e->data, e->n);
             else if (e->kind == 'i')
                 feeder_push(&imu, e->data, e->n);
+            else if (e->kind == '2')
+                feeder_push(&imu2, e->data, e->n);
+            else if (e->kind == '3')
+                feeder_push(&imu3, e->data, e->n);
             else if (e->kind == 'p') {
                 printf("probe %u", e->ms);
                 for (int i = 0; i < 12; i++)
@@ -371,6 +383,8 @@ int main(int argc, char **argv)
         }
         feeder_poll(&host);
         feeder_poll(&imu);
+        feeder_poll(&imu2);
+        feeder_poll(&imu3);
         for (int k = 0; k < n_squares; k++) {
             square_t *q = &squares[k];
             while (q->next <= avr->cycle && q->next < q->end) {

@@ -2,6 +2,8 @@
  *
  * USART0  host link, COBS-framed protocol (docs/protocol.md), HOST_BAUD 8N1
  * USART1  Wheeltec N100 IMU, FDILink frames, IMU_BAUD 8N1 (RX1 = D19)
+ * USART2/3  the IMUs of an arm's modules 2 and 3 (RX2 = D17, RX3 = D15), read and
+ *         forwarded in IMU_TELEMETRY when CONFIGURE asks for n_imus = 2 or 3
  * Timer0  1 ms tick
  * Timer1/3/4/5  phase-correct PWM on OCnA/B/C = 12 channels:
  *   ch 0..2  OC4A/B/C  PH3/PH4/PH5  D6/D7/D8     (TCA 1, 2, 3 by default)
@@ -103,7 +105,7 @@ _Static_assert(RING_SIZE == 256u && sizeof(((ring_t *)0)->data) == 256u,
 _Static_assert(PROTO_MAX_FRAME <= RING_SIZE - 1u, "a whole frame must fit in the TX ring");
 _Static_assert(PROTO_MAX_FRAME <= 255u, "tx_frame() takes the frame length as uint8_t");
 
-static ring_t rx0, tx0, rx1;
+static ring_t rx0, tx0, rx1, rx2, rx3;
 static volatile uint8_t rx_overflow;
 static volatile uint32_t ms_ticks;
 static volatile uint16_t tach_count[5]; /* falling tach edges in the window, per PK bit */
@@ -137,15 +139,31 @@ ISR(USART0_RX_vect)
     rx0.head = next;
 }
 
+/* IMU bytes into their ring; a full ring drops them (the FDILink CRCs reject the
+ * broken frame) */
+static inline void imu_rx(ring_t *r, uint8_t b)
+{
+    uint8_t next = (uint8_t)(r->head + 1);
+    if (next == r->tail)
+        return;
+    r->data[r->head] = b;
+    BARRIER();
+    r->head = next;
+}
+
 ISR(USART1_RX_vect)
 {
-    uint8_t b = UDR1;
-    uint8_t next = (uint8_t)(rx1.head + 1);
-    if (next == rx1.tail)
-        return; /* IMU bytes lost: the FDILink CRCs reject the broken frame */
-    rx1.data[rx1.head] = b;
-    BARRIER();
-    rx1.head = next;
+    imu_rx(&rx1, UDR1);
+}
+
+ISR(USART2_RX_vect)
+{
+    imu_rx(&rx2, UDR2);
+}
+
+ISR(USART3_RX_vect)
+{
+    imu_rx(&rx3, UDR3);
 }
 
 ISR(USART0_UDRE_vect)
@@ -418,24 +436,48 @@ static void hw_init(void)
     UCSR1A = _BV(U2X1);
     UCSR1C = _BV(UCSZ11) | _BV(UCSZ10);
     UCSR1B = _BV(RXEN1) | _BV(TXEN1) | _BV(RXCIE1);
+    /* USART2, USART3: the IMUs of an arm's modules 2 and 3, receive only; pull-ups on
+     * RX2 = PH0 and RX3 = PJ0 so that an unwired input idles high (no spurious bytes) */
+    PORTH |= _BV(PH0);
+    PORTJ |= _BV(PJ0);
+    UBRR2 = (uint16_t)UBRR_U2X(IMU_BAUD);
+    UCSR2A = _BV(U2X2);
+    UCSR2C = _BV(UCSZ21) | _BV(UCSZ20);
+    UCSR2B = _BV(RXEN2) | _BV(RXCIE2);
+    UBRR3 = (uint16_t)UBRR_U2X(IMU_BAUD);
+    UCSR3A = _BV(U2X3);
+    UCSR3C = _BV(UCSZ31) | _BV(UCSZ30);
+    UCSR3B = _BV(RXEN3) | _BV(RXCIE3);
 }
 
 /* ---- IMU state ------------------------------------------------------------ */
 
-static n100_parser_t imu;
-static n100_ahrs_t imu_last;
-static uint8_t imu_valid;
-static uint32_t imu_last_ms;
+#define IMU_MAX 3u /* Serial1..Serial3 */
+_Static_assert(IMU_MAX - 1u <= PROTO_MAX_IMUS, "IMU_TELEMETRY carries IMUs 2..IMU_MAX");
+static n100_parser_t imu[IMU_MAX];
+static n100_ahrs_t imu_last[IMU_MAX];
+static uint8_t imu_valid[IMU_MAX];
+static uint32_t imu_last_ms[IMU_MAX];
 static uint32_t imu_rejected_seen;
+static uint8_t n_imus = 1; /* IMUs read and forwarded (CONFIGURE) */
+static ring_t *const IMU_RX[IMU_MAX] = {&rx1, &rx2, &rx3};
 
 static void on_imu(const n100_frame_t *f, void *ctx)
 {
-    (void)ctx;
+    uint8_t i = *(const uint8_t *)ctx;
     if (f->type != N100_TYPE_AHRS)
         return;
-    imu_last = f->u.ahrs;
-    imu_valid = 1;
-    imu_last_ms = millis();
+    imu_last[i] = f->u.ahrs;
+    imu_valid[i] = 1;
+    imu_last_ms[i] = millis();
+}
+
+static uint16_t imu_age(uint8_t i, uint32_t now)
+{
+    if (!imu_valid[i])
+        return 0xFFFFu;
+    uint32_t age = now - imu_last_ms[i];
+    return age > 0xFFFEu ? 0xFFFEu : (uint16_t)age;
 }
 
 /* ---- host messages -------------------------------------------------------- */
@@ -503,14 +545,13 @@ static void send_telemetry(uint32_t now)
     t->faults = faults;
     t->last_rx_seq = last_rx_seq;
     t->rx_rejected = dec.rejected;
-    if (imu_valid) {
-        uint32_t age = now - imu_last_ms;
-        t->imu_age_ms = age > 0xFFFEu ? 0xFFFEu : (uint16_t)age;
-        t->imu_timestamp_us = imu_last.timestamp_us;
-        memcpy(t->quat, imu_last.q, sizeof t->quat);
-        t->euler[0] = imu_last.roll;
-        t->euler[1] = imu_last.pitch;
-        t->euler[2] = imu_last.heading;
+    if (imu_valid[0]) {
+        t->imu_age_ms = imu_age(0, now);
+        t->imu_timestamp_us = imu_last[0].timestamp_us;
+        memcpy(t->quat, imu_last[0].q, sizeof t->quat);
+        t->euler[0] = imu_last[0].roll;
+        t->euler[1] = imu_last[0].pitch;
+        t->euler[2] = imu_last[0].heading;
     } else {
         t->imu_age_ms = 0xFFFFu;
         t->quat[0] = 1.0f;
@@ -518,6 +559,28 @@ static void send_telemetry(uint32_t now)
     t->ch.n = N_CHANNELS;
     _Static_assert(sizeof duty <= sizeof t->ch.duty, "telemetry duty array too small");
     memcpy(t->ch.duty, duty, sizeof duty);
+    send(&m);
+}
+
+/* The IMUs of modules 2 .. n_imus (Serial2, Serial3). */
+static void send_imu_telemetry(uint32_t now)
+{
+    proto_msg_t m;
+    proto_imu_telemetry_t *t = &m.u.imu;
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_IMU_TELEMETRY;
+    t->time_ms = now;
+    for (uint8_t i = 1; i < n_imus; i++) {
+        proto_imu_sample_t *e = &t->imu[t->n++];
+        e->index = i;
+        e->age_ms = imu_age(i, now);
+        if (imu_valid[i]) {
+            e->timestamp_us = imu_last[i].timestamp_us;
+            memcpy(e->quat, imu_last[i].q, sizeof e->quat);
+        } else {
+            e->quat[0] = 1.0f;
+        }
+    }
     send(&m);
 }
 
@@ -656,11 +719,13 @@ static void handle(const proto_msg_t *m)
         send_ack(m->seq, m->type);
         break;
     case PROTO_CONFIGURE:
-        if ((m->u.cfg.fan_mask & ~FAN_ALLOWED_MASK) || m->u.cfg.n_imus != 1) {
+        if ((m->u.cfg.fan_mask & ~FAN_ALLOWED_MASK) || m->u.cfg.n_imus < 1 ||
+            m->u.cfg.n_imus > IMU_MAX) {
             fault_nak(m->seq, m->type, PROTO_BAD_VALUE);
             break;
         }
         configure(m->u.cfg.fan_mask);
+        n_imus = m->u.cfg.n_imus;
         send_ack(m->seq, m->type);
         break;
     case PROTO_SET_FANS:
@@ -698,7 +763,9 @@ int main(void)
     hw_init();
     outputs_zero();
     proto_decoder_init(&dec);
-    n100_init(&imu);
+    static const uint8_t IMU_INDEX[IMU_MAX] = {0, 1, 2};
+    for (uint8_t i = 0; i < IMU_MAX; i++)
+        n100_init(&imu[i]);
     if (mcusr_mirror & _BV(WDRF))
         faults |= FAULT_HW_WATCHDOG_RESET;
     if (mcusr_mirror & _BV(BORF))
@@ -730,18 +797,22 @@ int main(void)
             faults |= FAULT_RX_OVERFLOW;
             outputs_zero();
         }
-        for (;;) {
-            uint8_t chunk[32], n = 0;
-            _Static_assert(sizeof chunk <= 255u, "chunk length is uint8_t");
-            while (n < sizeof chunk && ring_get(&rx1, &chunk[n]))
-                n++;
-            if (n == 0)
-                break;
-            n100_feed(&imu, chunk, n, on_imu, NULL);
+        uint32_t imu_bad = 0;
+        for (uint8_t i = 0; i < IMU_MAX; i++) {
+            for (;;) {
+                uint8_t chunk[32], n = 0;
+                _Static_assert(sizeof chunk <= 255u, "chunk length is uint8_t");
+                while (n < sizeof chunk && ring_get(IMU_RX[i], &chunk[n]))
+                    n++;
+                if (n == 0)
+                    break;
+                if (i < n_imus) /* an IMU not asked for is drained, not parsed */
+                    n100_feed(&imu[i], chunk, n, on_imu, (void *)&IMU_INDEX[i]);
+            }
+            /* header-CRC misses are normal while locking on mid-stream; a frame
+             * whose header was valid but whose payload CRC / end byte is wrong is not */
+            imu_bad += imu[i].pay_crc_err + imu[i].end_err;
         }
-        /* header-CRC misses are normal while locking on mid-stream; a frame
-         * whose header was valid but whose payload CRC / end byte is wrong is not */
-        uint32_t imu_bad = imu.pay_crc_err + imu.end_err;
         if (imu_bad != imu_rejected_seen) {
             imu_rejected_seen = imu_bad;
             faults |= FAULT_IMU_CRC_ERROR;
@@ -752,7 +823,10 @@ int main(void)
             faults |= FAULT_WATCHDOG_TRIPPED;
         }
         therm_run(now);
-        if (!imu_valid || (now - imu_last_ms) > IMU_STALE_MS)
+        uint8_t stale = 0;
+        for (uint8_t i = 0; i < n_imus; i++)
+            stale |= (uint8_t)(!imu_valid[i] || (now - imu_last_ms[i]) > IMU_STALE_MS);
+        if (stale)
             faults |= FAULT_IMU_STALE;
         else
             faults &= (uint16_t)~FAULT_IMU_STALE;
@@ -760,6 +834,8 @@ int main(void)
         if ((now - last_tel) >= TELEMETRY_PERIOD_MS) {
             last_tel = now;
             send_telemetry(now);
+            if (n_imus > 1)
+                send_imu_telemetry(now);
             if (fan_mask)
                 send_fan_telemetry(now);
         }

@@ -86,7 +86,8 @@ def test_held_fans_keep_the_wrist_contract_and_log_their_duty(tmp_path: Path) ->
         time.sleep(0.1)
         ft, _ = link.latest_fans()
     assert rows[-1]["fan1_duty"] == pytest.approx(0.5, abs=1e-4)
-    assert rows[-1]["fan1_rpm"] == pytest.approx(1500, abs=5)
+    # 0.5 x 3000 rpm, within the spin-up/down the last 500 ms window may still hold
+    assert rows[-1]["fan1_rpm"] == pytest.approx(1500, abs=30)
     assert ft is not None and ft.duties == (65535,)
     cols = rig_columns(1, 3, plant.telemetry_columns)
     assert cols[-3:] == ("fan1_duty", "fan1_rpm", "fans_stalled")

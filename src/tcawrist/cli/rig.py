@@ -32,6 +32,8 @@ SPEED_TOLERANCE = 0.3
 SPEED_PROBE_S = 0.6
 #: Fan channels by placement when --fan-channels is not given (Timer 3: D5, D2, D3).
 DEFAULT_FAN_CHANNELS = {"per_tca": (3, 4, 5), "shared": (3,)}
+#: Modules an arm rig can have: one N100 per module on the Mega's Serial1-3.
+MAX_ARM_MODULES = 3
 FAN_MAX_RPM_RANGE = (100.0, 60000.0)
 
 
@@ -73,16 +75,18 @@ def _fail(msg: str, code: int = EXIT_USAGE) -> None:
     raise typer.Exit(code)
 
 
-def parse_channels(text: str) -> tuple[int, int, int]:
-    """``"0,1,2"`` -> ``(0, 1, 2)``: the firmware channels of TCA 1, 2, 3."""
+def parse_channels(text: str, n: int = 3) -> tuple[int, ...]:
+    """``"0,1,2"`` -> ``(0, 1, 2)``: the firmware channels of TCA 1, 2, 3 (``n = 3N`` for
+    an arm of N modules, module-major)."""
+    what = "three" if n == 3 else str(n)
     try:
         ch = tuple(int(v) for v in text.split(","))
     except ValueError:
-        raise ValueError(f"--channels: expected three integers like 0,1,2, got {text!r}"
-                         ) from None
-    if len(ch) != 3 or len(set(ch)) != 3 or not all(0 <= c < 12 for c in ch):
-        raise ValueError(f"--channels: need three distinct channels in 0..11, got {text!r}")
-    return ch  # type: ignore[return-value]
+        raise ValueError(f"--channels: expected {what} integers like "
+                         f"{','.join(map(str, range(n)))}, got {text!r}") from None
+    if len(ch) != n or len(set(ch)) != n or not all(0 <= c < 12 for c in ch):
+        raise ValueError(f"--channels: need {what} distinct channels in 0..11, got {text!r}")
+    return ch
 
 
 def parse_fan_channels(text: str, count: int | None = None) -> tuple[int, ...]:
@@ -134,6 +138,20 @@ def _link_config(params_name: str, channels: str, duty_cap: float, boot_wait: fl
                                          fan_channels=fan_channels)
     except ValueError as exc:
         _fail(str(exc))
+
+
+def _load_rig_arm(text: str) -> Any:
+    """The arm of ``--arm`` (a preset or file), at most :data:`MAX_ARM_MODULES` modules."""
+    from tcawrist.arm_params import ParameterError, load_arm
+
+    try:
+        a = load_arm(text)
+    except (ParameterError, OSError) as exc:
+        _fail(f"--arm: {exc}")
+    if a.n_modules > MAX_ARM_MODULES:
+        _fail(f"--arm: {text} has {a.n_modules} modules; a rig reads at most "
+              f"{MAX_ARM_MODULES} IMUs (the Mega's Serial1-3, docs/hardware.md)")
+    return a
 
 
 def _rig_fans(model: str, fan_channels: str | None, fan_duty: str | None, tach: bool
@@ -236,6 +254,12 @@ def make_app() -> typer.Typer:
             "tach 0).")] = None,
         fan_stall: Annotated[int, typer.Option(
             "--fan-stall", help="Which fan stalls (1 = the first of --fan-channels).")] = 1,
+        arm: Annotated[str | None, typer.Option(
+            "--arm", help="Emulate an arm rig (preset or TOML, at most 3 modules): 3N "
+            "channels, one IMU per module (Serial1-3).")] = None,
+        arm_plant: Annotated[str, typer.Option(
+            "--arm-plant", help="With --arm: twin (the arm with per-module twin effects, as "
+            "'arm track') or nominal (the arm itself).")] = "twin",
     ) -> None:
         """Serve the firmware protocol on a pseudo-terminal with the digital twin behind it.
 
@@ -266,6 +290,20 @@ def make_app() -> typer.Typer:
             _fail(str(exc))
         if fan_stall_after is not None and not fans:
             _fail("--fan-stall-after: needs --fan-channels (the fans that can stall)")
+        arm_twin_p = None
+        if arm is not None:
+            if arm_plant not in ("twin", "nominal"):
+                _fail(f"--arm-plant: expected twin or nominal, got {arm_plant!r}")
+            if fans or imu_pty:
+                _fail("--arm: no --fan-channels and no --imu-pty with an arm (its IMUs are "
+                      "on the Mega's Serial1-3)")
+            arm_twin_p = _load_rig_arm(arm)
+            if arm_plant == "twin":
+                from tcawrist.experiments.arm import arm_twin
+
+                arm_twin_p = arm_twin(arm_twin_p)
+        elif arm_plant != "twin":
+            _fail("--arm-plant: only with --arm")
         if fans and not 1 <= fan_stall <= len(fans):
             _fail(f"--fan-stall: a fan of --fan-channels, 1..{len(fans)}, got {fan_stall}")
         if not 0 <= protocol_version <= 255:
@@ -298,7 +336,7 @@ def make_app() -> typer.Typer:
                 settle_s=settle, imu_pty=imu_pty, seed=seed,
                 trace_path=str(trace) if trace else None, fan_channels=fans,
                 fan_max_rpm=fan_max_rpm, fan_stall_after_s=fan_stall_after,
-                fan_stall_index=fan_stall - 1 if fans else 0)
+                fan_stall_index=fan_stall - 1 if fans else 0, arm=arm_twin_p)
         except ValueError as exc:
             _fail(str(exc))
         try:
@@ -334,8 +372,12 @@ def make_app() -> typer.Typer:
             "--boot-wait", help="Wait for the boot HELLO_REPLY (s).")] = 3.0,
         overwrite: Annotated[bool, typer.Option(
             "--overwrite", help="Replace an existing calibration file.")] = False,
+        arm: Annotated[str | None, typer.Option(
+            "--arm", help="Calibrate the N IMUs of this arm (preset or TOML) at its rest "
+            "pose; --mount-yaw-deg applies to every IMU.")] = None,
     ) -> None:
-        """Record the rest pose at zero power (and optionally the mounting yaw)."""
+        """Record the rest pose at zero power (and optionally the mounting yaw); with --arm,
+        of every module's IMU."""
         import time
 
         import numpy as np
@@ -346,8 +388,19 @@ def make_app() -> typer.Typer:
             Calibration,
             CalibrationError,
             average_quaternion,
+            save_calibrations,
         )
 
+        arm_p = _load_rig_arm(arm) if arm is not None else None
+        n_imu = 1 if arm_p is None else arm_p.n_modules
+        if arm_p is not None:
+            if imu_port:
+                _fail("--imu-port: an arm's IMUs are read by the firmware (Serial1-3); drop "
+                      "--imu-port")
+            if probe_power:
+                _fail("--probe-power: identifies one wrist's IMU yaw; for an arm give "
+                      "--mount-yaw-deg (the IMUs' x axis against phi = 0 of their plates) "
+                      "or edit each [[imu]]'s mount_quaternion")
         _in("--seconds", seconds, 0.1, 600.0, " s")
         _in("--probe-time", probe_time, 0.1, 120.0, " s")
         _in("--speed", speed, *SPEED_RANGE)
@@ -359,10 +412,22 @@ def make_app() -> typer.Typer:
             _fail(f"--out: calibration files end in .toml or .json, got {out}")
         try:
             check_outputs([(out, "--out")], overwrite=overwrite,
-                          inputs=[Path(params)] if Path(params).is_file() else [])
+                          inputs=[x for x in (Path(params), Path(arm) if arm else None)
+                                  if x is not None and x.is_file()])
         except OutputError as exc:
             _fail(str(exc))
-        _, cfg = _link_config(params, channels, 0.8, boot_wait)
+        if arm_p is not None:
+            from tcawrist.hardware.link import LinkConfig
+
+            try:
+                chans = (tuple(range(3 * n_imu)) if channels == "0,1,2"
+                         else parse_channels(channels, 3 * n_imu))
+                cfg = LinkConfig.from_arm(arm_p, channels=chans, duty_cap=0.8,
+                                          boot_wait_s=boot_wait)
+            except ValueError as exc:
+                _fail(str(exc))
+        else:
+            _, cfg = _link_config(params, channels, 0.8, boot_wait)
         _in("--probe-power", probe_power, 0.0, float(min(cfg.max_power_W) * 0.8),
             " W (0 to the capped P_max)")
         imu = None
@@ -373,13 +438,24 @@ def make_app() -> typer.Typer:
                     imu.open()
 
                 def sample() -> Any:
+                    """The IMUs' quaternions now (one per module), None if one is stale."""
                     if imu is not None:
                         a, _ = imu.latest()
-                        return None if a is None else a.quaternion
+                        return None if a is None else [a.quaternion]
                     tel, _ = link.latest()
                     if tel is None or tel.imu_age_ms == 0xFFFF or tel.imu_age_ms > 100:
                         return None
-                    return tel.quaternion
+                    qs = [tel.quaternion]
+                    if n_imu > 1:
+                        it, _ = link.latest_imus()
+                        for m in range(1, n_imu):
+                            if it is None or m not in it.indices:
+                                return None
+                            k = it.indices.index(m)
+                            if it.ages_ms[k] > 100:
+                                return None
+                            qs.append(it.quaternions[k])
+                    return qs
 
                 def record(dur: float, powers: Any, what: str) -> np.ndarray:
                     from tcawrist.cli.progress import progress_callback
@@ -402,18 +478,22 @@ def make_app() -> typer.Typer:
                     return np.asarray(qs)
 
                 typer.echo(f"recording the rest pose at zero power for {seconds:g} s ...")
-                qs = record(seconds, np.zeros(3), "rest pose")
-                rest, spread = average_quaternion(qs)
-                cal = Calibration(tuple(rest), samples=len(qs),
-                                  rest_spread_deg=math.degrees(spread),
-                                  note=f"rig calibrate on {port}, {time.strftime('%F %T')}")
+                qs = record(seconds, np.zeros(3 * n_imu), "rest pose")
+                cals = []
+                for i in range(n_imu):
+                    rest, spread = average_quaternion(qs[:, i])
+                    cals.append(Calibration(
+                        tuple(rest), samples=len(qs), rest_spread_deg=math.degrees(spread),
+                        note=f"rig calibrate on {port}, {time.strftime('%F %T')}"
+                             + (f", {arm_p.name} module {i + 1}" if arm_p is not None else "")))
+                cal = cals[0]
                 yaw = 0.0 if mount_yaw is None else mount_yaw
                 if mount_yaw is None and probe_power > 0:
                     typer.echo(f"heating TCA 1 with {probe_power:g} W for {probe_time:g} s to "
                                f"find the mounting yaw ...")
                     qh = record(probe_time, np.array([probe_power, 0.0, 0.0]), "heating TCA 1")
                     link.set_powers(np.zeros(3))
-                    th, ph = Calibration(tuple(rest)).pose(qh[-1])
+                    th, ph = Calibration(tuple(rest)).pose(qh[-1][0])
                     if th < math.radians(0.5):
                         raise RigError(f"calibrate: heating TCA 1 bent the wrist by only "
                                        f"{math.degrees(th):.2f}° (< 0.5°); raise --probe-power "
@@ -423,17 +503,24 @@ def make_app() -> typer.Typer:
                     typer.echo(f"TCA 1 bent {math.degrees(th):.2f}° toward "
                                f"{math.degrees(ph):.1f}° in IMU axes: mounting yaw "
                                f"{yaw:.1f}°")
-                cal = cal.replace_mount_yaw(yaw)
+                cals = [c.replace_mount_yaw(yaw) for c in cals]
+                cal = cals[0]
         except (RigError, CalibrationError) as exc:
             _fail(str(exc), EXIT_FAULT)
         finally:
             if imu is not None:
                 imu.close()
         with Staged([out], overwrite=overwrite) as st:
-            cal.save(st.path(out))
-        typer.echo(f"rest quaternion {np.round(cal.rest_quaternion, 5).tolist()} from "
-                   f"{cal.samples} samples (spread {cal.rest_spread_deg:.3f}°), mounting yaw "
-                   f"{cal.mount_yaw_deg:.1f}°; wrote {out}")
+            if arm_p is None:
+                cal.save(st.path(out))
+            else:
+                save_calibrations(cals, st.path(out))
+        for i, c in enumerate(cals):
+            who = f"IMU {i + 1}: " if arm_p is not None else ""
+            last = f"; wrote {out}" if i == len(cals) - 1 else ""
+            typer.echo(f"{who}rest quaternion {np.round(c.rest_quaternion, 5).tolist()} from "
+                       f"{c.samples} samples (spread {c.rest_spread_deg:.3f}°), mounting yaw "
+                       f"{c.mount_yaw_deg:.1f}°{last}")
 
     @rig.command()
     def run(
@@ -491,8 +578,17 @@ def make_app() -> typer.Typer:
             "--fan-tach/--no-fan-tach", help="The fans' tachometers are wired: a fan that "
             "reads no rpm at duty >= 0.3 for 2 s counts as stalled (duty 0 in the log).")
         ] = True,
+        arm: Annotated[str | None, typer.Option(
+            "--arm", help="Run an arm (preset or TOML, at most 3 modules) instead of a wrist: "
+            "3N channels (default 0..3N-1, module 1 on 0-2), N IMUs on Serial1-3; the arm's "
+            "controllers (pid-paper, pid-tuned, nmpc, nmpc-open-loop) and tip trajectories "
+            "(square, circle, ...).")] = None,
+        lead_in: Annotated[float | None, typer.Option(
+            "--lead-in", help="With --arm: hold the start point first (s; default 20), "
+            "excluded from the metrics.")] = None,
     ) -> None:
-        """Run a controller on the rig; write a crash-safe CSV log, metrics JSON and PNG."""
+        """Run a controller on the rig (or an arm with --arm); write a crash-safe CSV log,
+        metrics JSON and PNG."""
         import json
 
         from rich.console import Console
@@ -505,7 +601,11 @@ def make_app() -> typer.Typer:
         from tcawrist.control.safety import ThermalMemory, ThermalMemoryError
         from tcawrist.experiments.scenario import ControllerKind, make_controller
         from tcawrist.hardware.link import N100Reader, RigError, RigLink
-        from tcawrist.hardware.orientation import Calibration, CalibrationError
+        from tcawrist.hardware.orientation import (
+            Calibration,
+            CalibrationError,
+            load_calibrations,
+        )
         from tcawrist.hardware.rig import RigPlant
         from tcawrist.hardware.runlog import RunLog, RunLogExistsError, rig_columns
         from tcawrist.hardware.therm import check_therm
@@ -515,10 +615,33 @@ def make_app() -> typer.Typer:
                 {k: float(v) for k, v in parse_options(therm).items()})
         except ValueError as exc:
             _fail(str(exc).replace("--option", "--therm"))
-        try:
-            kind = ControllerKind.parse(controller)
-        except ValueError as exc:
-            _fail(f"--controller: {exc}")
+        is_arm = arm is not None
+        if is_arm:
+            a = _load_rig_arm(arm)
+            from tcawrist.experiments.arm import ArmController
+
+            try:
+                kind: Any = ArmController.parse(controller)
+            except ValueError as exc:
+                _fail(f"--controller: {exc}")
+            if model != "paper":
+                _fail(f"--model: with --arm the arm file ({arm}) is the controller's model; "
+                      f"drop --model")
+            if imu_port:
+                _fail("--imu-port: an arm's IMUs are read by the firmware (Serial1-3); drop "
+                      "--imu-port")
+            if fan_channels is not None or fan_duty is not None:
+                _fail("--fan-channels/--fan-duty: fans are for one wrist (docs/hardware.md, "
+                      "fans); drop them with --arm")
+            lead = 20.0 if lead_in is None else lead_in
+            _in("--lead-in", lead, 0.0, 3600.0, " s")
+        else:
+            try:
+                kind = ControllerKind.parse(controller)
+            except ValueError as exc:
+                _fail(f"--controller: {exc}")
+            if lead_in is not None:
+                _fail("--lead-in: only with --arm (the wrist's references start at once)")
         _in("--rate", rate, *RATE_HZ_RANGE, " Hz")
         if duration is not None and not (math.isfinite(duration) and duration > 0):
             _fail(f"--duration: must be > 0 s, got {duration}")
@@ -532,23 +655,34 @@ def make_app() -> typer.Typer:
                   f"{imu_baud}")
         try:
             opts = parse_options(option)
-            from tcawrist.control.references import make_reference
+            if is_arm:
+                from tcawrist.control.arm_references import make_arm_reference
 
-            ref = make_reference(trajectory, **opts)
-        except ValueError as exc:
+                ref = make_arm_reference(trajectory, a, lead_in_s=lead, **opts)
+            else:
+                from tcawrist.control.references import make_reference
+
+                ref = make_reference(trajectory, **opts)
+        except (ValueError, TypeError) as exc:
             _fail(str(exc))
         dur = ref.duration if duration is None else duration
         dt = 1.0 / rate
+        family = (("nmpc" if kind.value.startswith("nmpc") else "pid") if is_arm
+                  else kind.family)
         try:
-            check_run_length(dur, dt, kind=kind.family, dt_option="--rate")
+            check_run_length(dur, dt, kind=family, dt_option="--rate")
         except RunLengthError as exc:
             _fail(str(exc))
         if calibration is not None and not calibration.is_file():
             _fail(f"--calibration: {calibration} is "
                   + ("a folder" if calibration.is_dir() else "not a file")
                   + "; give the file written by 'tcawrist rig calibrate'")
+        n_mod = a.n_modules if is_arm else 1
         try:
-            cal = Calibration.load(calibration) if calibration else None
+            if is_arm:
+                cal: Any = load_calibrations(calibration, n_mod) if calibration else None
+            else:
+                cal = Calibration.load(calibration) if calibration else None
         except CalibrationError as exc:
             _fail(f"--calibration: {exc}")
         except (UnicodeDecodeError, ValueError) as exc:
@@ -558,7 +692,8 @@ def make_app() -> typer.Typer:
         stem = f"rig_{trajectory}_{controller.strip().lower()}"
         log_path, js, png = (out / f"{stem}.csv", out / f"{stem}_metrics.json",
                              out / f"{stem}_top_view.png")
-        inputs = [x for x in (calibration, Path(model)) if x is not None and x.is_file()]
+        inputs = [x for x in (calibration, Path(model), Path(arm) if is_arm else None)
+                  if x is not None and x.is_file()]
         try:
             check_folder(out)
             # a rig log is a measurement: never replaced (RunLog refuses too)
@@ -569,20 +704,49 @@ def make_app() -> typer.Typer:
                               inputs=inputs)
         except OutputError as exc:
             _fail(str(exc))
-        fan_chans, fan_opts = _rig_fans(model, fan_channels, fan_duty, fan_tach)
-        mp, cfg = _link_config(model, channels, duty_cap, boot_wait, fan_chans)
         console = Console(stderr=True)
-        if cal is None:
-            console.print("[yellow]warning[/]: no --calibration: the IMU's raw orientation is "
-                          "taken as the straight pose")
-            cal = Calibration()
-        from tcawrist.analysis.reach import reachable
+        guard = None
+        if is_arm:
+            from tcawrist.control.arm_references import reach_check
+            from tcawrist.control.arm_safety import ArmThermalGuard
+            from tcawrist.experiments.arm import ArmScenario
+            from tcawrist.hardware.link import LinkConfig
+            from tcawrist.model.arm import ArmModel
 
-        for msg in reachable(mp, {trajectory: ref}).warnings():
-            console.print(f"[bold yellow]warning[/]: model '{mp.name}': {msg}")
+            fan_chans, fan_opts = (), None
+            try:
+                chans = (tuple(range(3 * n_mod)) if channels == "0,1,2"
+                         else parse_channels(channels, 3 * n_mod))
+                cfg = LinkConfig.from_arm(a, channels=chans, duty_cap=duty_cap,
+                                          boot_wait_s=boot_wait)
+            except ValueError as exc:
+                _fail(str(exc))
+            if cal is None:
+                console.print("[yellow]warning[/]: no --calibration: the IMUs' raw "
+                              "orientations are taken as the straight arm")
+                cal = [Calibration()] * n_mod
+            cmodel = ArmModel(a)
+            for msg in reach_check(cmodel, ref).messages:
+                console.print(f"[bold yellow]warning[/]: arm '{a.name}': {msg}")
+            ctrl = ArmScenario(model=a, controller=kind, trajectory=trajectory,
+                               lead_in_s=lead, dt_s=dt).make_controller(cmodel)
+            guard = ArmThermalGuard(a, dt)
+            model_name, t_max = a.name, guard.t_max
+        else:
+            fan_chans, fan_opts = _rig_fans(model, fan_channels, fan_duty, fan_tach)
+            mp, cfg = _link_config(model, channels, duty_cap, boot_wait, fan_chans)
+            if cal is None:
+                console.print("[yellow]warning[/]: no --calibration: the IMU's raw "
+                              "orientation is taken as the straight pose")
+                cal = Calibration()
+            from tcawrist.analysis.reach import reachable
 
-        ctrl = make_controller(kind, mp, dt)
-        cmodel = ctrl.model
+            for msg in reachable(mp, {trajectory: ref}).warnings():
+                console.print(f"[bold yellow]warning[/]: model '{mp.name}': {msg}")
+
+            ctrl = make_controller(kind, mp, dt)
+            cmodel = ctrl.model
+            model_name, t_max = mp.name, mp.supply.max_temperature_C
 
         imu = None
         code = 0
@@ -605,21 +769,27 @@ def make_app() -> typer.Typer:
                                  device_bound=device_bound, fans=fan_opts)
                 meta = {"port": port, "imu_port": imu_port, "controller": controller,
                         "trajectory": trajectory, "options": opts, "rate_Hz": rate,
-                        "duration_s": dur, "model_params": mp.name, "firmware": fw,
+                        "duration_s": dur, "model_params": model_name, "firmware": fw,
                         "calibration": str(calibration) if calibration else None,
                         "time_scale": speed, "device_clock_ratio": clock}
                 if fan_chans:
                     meta["fan_channels"] = list(fan_chans)
                     meta["fan_duty"] = list(fan_opts.hold)
+                if is_arm:
+                    meta.update({"arm": a.name, "modules": n_mod, "channels": list(cfg.channels),
+                                 "metrics_from_s": lead})
                 memory = ThermalMemory(thermal_memory or _memory_path(port))
                 extra: list[Any] = []
                 if live_view:
                     from tcawrist.viz.live import LiveWindow, display_available
 
+                    if is_arm:
+                        _fail("--live: the live view draws one wrist; replay an arm run with "
+                              "'tcawrist arm show --log LOG'")
                     if not display_available():
                         _fail("--live: no display; replay the run log with tcawrist show "
                               "--log LOG --replay")
-                    extra.append(LiveWindow(t_max_C=mp.supply.max_temperature_C,
+                    extra.append(LiveWindow(t_max_C=t_max,
                                             title=f"tcawrist rig run: {log_path.name}"))
                 try:
                     log_cm = RunLog(log_path, columns=rig_columns(
@@ -631,11 +801,12 @@ def make_app() -> typer.Typer:
                         Live(console=console, auto_refresh=False, transient=False) as live:
                     # refreshed from the loop, after the powers of the period went out (an
                     # auto-refresh thread would compete for the GIL at the period boundary)
-                    status = _StatusLine(live, dt, dur, rate)
+                    status = (_ArmStatusLine(live, dt, dur, rate, n_mod) if is_arm
+                              else _StatusLine(live, dt, dur, rate))
                     try:
                         res = run_closed_loop(ctrl, plant, ref, dur,
                                               observers=[log, status, *extra],
-                                              memory=memory, meta=meta)
+                                              memory=memory, meta=meta, guard=guard)
                     except (LoopError, ThermalMemoryError) as exc:
                         _fail(str(exc), EXIT_FAULT)
                 console.print()
@@ -648,19 +819,41 @@ def make_app() -> typer.Typer:
         summary = res.summary()
         summary.update(res.diagnostics)  # timing, link counters, rig events
         summary["shutdown_acknowledged"] = delivered
-        from tcawrist.viz.plots import plot_top_view_result
-
-        with Staged([js, png]) as st:
-            st.path(js).write_text(json.dumps(summary, indent=2, default=str) + "\n")
-            plot_top_view_result(res, st.path(png),
-                                 title=f"rig: {trajectory}, {kind.value} at {rate:g} Hz "
-                                       f"({res.stop_reason})")
-        d = res.metrics.to_dict(degrees=True)
         tm = plant.timing()
-        console.print(f"θ RMSE {d['theta_rmse_deg']:.3f}°, φ RMSE {d['phi_rmse_deg']:.3f}°, "
-                      f"top view RMSE {d['topview_rmse_deg']:.3f}° (measured pose); period "
-                      f"jitter p50 {1e3 * tm.p50_s:.2f} ms, p99 {1e3 * tm.p99_s:.2f} ms, "
-                      f"{tm.deadline_misses} deadline misses")
+        timing = (f"period jitter p50 {1e3 * tm.p50_s:.2f} ms, p99 {1e3 * tm.p99_s:.2f} ms, "
+                  f"{tm.deadline_misses} deadline misses")
+        if is_arm:
+            from tcawrist.control.arm_metrics import arm_metrics, tip_positions
+            from tcawrist.viz.arm_plots import plot_tip_top_view
+
+            t0 = lead if res.t[-1] >= lead else 0.0
+            am = arm_metrics(res, cmodel, t0)
+            summary.pop("metrics", None)
+            summary.update({"arm_metrics": am.to_dict(), "arm": a.name, "modules": n_mod,
+                            "metrics_from_s": t0})
+            tips = tip_positions(cmodel, res.measurement)[:, :2]
+            ref_tips = tip_positions(cmodel, res.reference)[:, :2]
+            with Staged([js, png]) as st:
+                st.path(js).write_text(json.dumps(summary, indent=2, default=str) + "\n")
+                plot_tip_top_view(st.path(png), res.t, {f"rig, {kind.value}": tips}, ref_tips,
+                                  title=f"rig: {a.name}, {trajectory}, {kind.value} at "
+                                        f"{rate:g} Hz ({res.stop_reason})", t_start=t0)
+            mods = ", ".join(f"{math.degrees(x.theta_rmse):.2f}" for x in am.modules)
+            console.print(f"tip (top view): RMSE {am.tip_rmse_mm:.2f} mm, ME "
+                          f"{am.tip_me_mm:.2f} mm from {t0:g} s; θ RMSE per module {mods}° "
+                          f"(measured poses); {timing}")
+        else:
+            from tcawrist.viz.plots import plot_top_view_result
+
+            with Staged([js, png]) as st:
+                st.path(js).write_text(json.dumps(summary, indent=2, default=str) + "\n")
+                plot_top_view_result(res, st.path(png),
+                                     title=f"rig: {trajectory}, {kind.value} at {rate:g} Hz "
+                                           f"({res.stop_reason})")
+            d = res.metrics.to_dict(degrees=True)
+            console.print(f"θ RMSE {d['theta_rmse_deg']:.3f}°, φ RMSE "
+                          f"{d['phi_rmse_deg']:.3f}°, top view RMSE "
+                          f"{d['topview_rmse_deg']:.3f}° (measured pose); {timing}")
         console.print(f"wrote {log_path}, {js} and {png}")
         if delivered:
             end = "zero power and STOP were commanded and acknowledged by the device"
@@ -709,6 +902,27 @@ class _StatusLine:
             f"{max(row['T1_est_C'], row['T2_est_C'], row['T3_est_C']):5.1f} °C | IMU age "
             f"{1e3 * row['imu_age_s']:4.0f} ms | faults 0x{int(row['faults']):02x}"
             f" | lost {int(row['frames_lost'])} | misses "
+            f"{int(row['deadline_misses'])}", refresh=True)
+
+
+class _ArmStatusLine:
+    """Loop observer: the live status line of an arm rig run (about 4 times a second)."""
+
+    def __init__(self, live: Any, dt: float, duration: float, rate: float, n: int) -> None:
+        self.live, self.dt, self.duration, self.n = live, dt, duration, n
+        self.every = max(1, int(rate / 4))
+
+    def on_period(self, row: dict[str, Any]) -> None:
+        if int(round(row["t_s"] / self.dt)) % self.every:
+            return
+        poses = " ".join(f"{row[f'meas_theta{m}_deg']:5.2f}/{row[f'ref_theta{m}_deg']:5.2f}"
+                         for m in range(1, self.n + 1))
+        t_hat = max(row[f"T{i}_est_C"] for i in range(1, 3 * self.n + 1))
+        self.live.update(
+            f"t {row['t_s']:7.1f}/{self.duration:g} s | θ (ref) per module {poses}° | "
+            f"P max {max(row[f'P{i}_W'] for i in range(1, 3 * self.n + 1)):.2f} W | T̂ max "
+            f"{t_hat:5.1f} °C | IMU age {1e3 * row['imu_age_s']:4.0f} ms | faults "
+            f"0x{int(row['faults']):02x} | lost {int(row['frames_lost'])} | misses "
             f"{int(row['deadline_misses'])}", refresh=True)
 
 

@@ -25,6 +25,13 @@ and reappear on a new pty (with ``link_path``, a stable symlink like
 A JSON-lines trace (``trace_path``) records every host frame received and the duties
 applied after it, for tests to check what the device was last told.
 
+An arm (``arm``, an :class:`~tcawrist.arm_params.ArmParams`): the twin is
+:class:`~tcawrist.sim.arm_plant.ArmPlant` (3N channels, module-major, N IMUs) settled at
+its rest pose, and the N100 of module ``i`` reads the orientation of that module's end
+plate in the base frame (the product of the module rotations up to ``i``, from the
+plant's per-module IMU readings); IMU 1 is in TELEMETRY, the others in IMU_TELEMETRY once
+the host asked for them (CONFIGURE ``n_imus``).
+
 Fans (``docs/hardware.md``, fans): ``fan_channels`` are the channels with a 4-pin fan
 wired through the open-drain buffer, in the order of the TCAs they cool (three: one per
 TCA; one: shared). A fan's command is its SET_FANS duty while the host configured its
@@ -87,6 +94,10 @@ HARD_DUTY_CAP = 52428
 FAN_ALLOWED_MASK = 0x0638
 #: The firmware's tachometer window (``TACH_WINDOW_MS``), in 10 ms ticks.
 TACH_WINDOW_TICKS = 50
+#: N100 ports of the Mega (Serial1..Serial3): the most IMUs CONFIGURE may ask for.
+IMU_MAX = 3
+#: RK4 substeps per 10 ms tick of an arm twin (2.5 ms, as ArmPlant's default at 0.1 s).
+ARM_RK4_SUBSTEPS = 4
 IMU_STALE_MS = 100
 TICK_S = 0.01
 #: Ticks processed in one go before emulated time is made to slip (CPU overload).
@@ -164,6 +175,10 @@ class EmulatorConfig:
     fan_stall_after_s, fan_stall_index
         From this emulated time on, fan ``fan_stall_index`` (0-based, in ``fan_channels``
         order) is stalled: no airflow, tach 0 (None: never).
+    arm
+        An arm of N modules (:class:`~tcawrist.arm_params.ArmParams`, e.g. its digital
+        twin) instead of the wrist of ``params``: ``channels`` are then its 3N channels
+        (default ``0 .. 3N - 1``, module 1 on 0-2) and it has N IMUs (at most 3).
     """
 
     speed: float = 1.0
@@ -200,8 +215,19 @@ class EmulatorConfig:
     fan_max_rpm: float = 3000.0
     fan_stall_after_s: float | None = None
     fan_stall_index: int = 0
+    arm: Any = None
 
     def __post_init__(self) -> None:
+        n_mod = 1 if self.arm is None else int(self.arm.n_modules)
+        if self.arm is not None:
+            if not 1 <= n_mod <= IMU_MAX:
+                raise ValueError(f"EmulatorConfig.arm: the Mega reads at most {IMU_MAX} IMUs "
+                                 f"(Serial1-3), the arm has {n_mod} modules")
+            if tuple(self.channels) == (0, 1, 2):
+                object.__setattr__(self, "channels", tuple(range(3 * n_mod)))
+            if self.imu_pty or self.fan_channels:
+                raise ValueError("EmulatorConfig.arm: no imu_pty and no fans with an arm")
+        object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
         object.__setattr__(self, "fan_channels", tuple(int(c) for c in self.fan_channels))
         fc = self.fan_channels
         if fc:
@@ -231,10 +257,10 @@ class EmulatorConfig:
         for name in ("delay_s", "boot_delay_s", "replug_downtime_s", "settle_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"EmulatorConfig.{name} must be >= 0 s")
-        if len(set(self.channels)) != 3 or not all(0 <= c < self.n_channels
-                                                   for c in self.channels):
-            raise ValueError(f"EmulatorConfig.channels must be 3 distinct channels in "
-                             f"0..{self.n_channels - 1}, got {self.channels}")
+        if (len(self.channels) != 3 * n_mod or len(set(self.channels)) != 3 * n_mod
+                or not all(0 <= c < self.n_channels for c in self.channels)):
+            raise ValueError(f"EmulatorConfig.channels must be {3 * n_mod} distinct channels "
+                             f"in 0..{self.n_channels - 1}, got {self.channels}")
         if not 1 <= self.telemetry_period_ms <= 1000:
             raise ValueError("EmulatorConfig.telemetry_period_ms must be in 1..1000")
 
@@ -337,6 +363,35 @@ class _WristTwin:
         return self._measure()
 
 
+class _ArmTwin:
+    """The arm behind the emulated firmware: :class:`~tcawrist.sim.arm_plant.ArmPlant`
+    stepped every 10 ms, settled at its zero-power rest pose."""
+
+    def __init__(self, arm: Any, imu_noise_deg: float, seed: int) -> None:
+        from tcawrist.model.arm import ArmModel
+        from tcawrist.sim.arm_plant import ArmPlant
+        from tcawrist.sim.sensors import ImuModel
+
+        self.plant = ArmPlant(ArmModel(arm), dt=TICK_S, method="rk4",
+                              substeps=ARM_RK4_SUBSTEPS, imu=ImuModel(noise_deg=imu_noise_deg),
+                              seed=seed)
+        self.n = self.plant.n
+        self.p_max = self.plant.spec.max_power_W.copy()
+
+    def reset(self) -> np.ndarray:
+        """At rest at the static equilibrium (zero power, ambient); the IMU readings."""
+        return self.plant.reset(self.plant.settled_state()).reshape(self.n, 2)
+
+    @property
+    def temperatures(self) -> np.ndarray:
+        """True TCA temperatures (°C), 3N."""
+        return self.plant.state[4 * self.n:].copy()
+
+    def step(self, powers_W: np.ndarray, multiplier: np.ndarray | None = None) -> np.ndarray:
+        """One tick under the heater powers (W, 3N); the module poses (N, 2) the IMUs read."""
+        return self.plant.step(np.asarray(powers_W, float)).reshape(self.n, 2)
+
+
 class Emulator:
     """The emulated device. Call :meth:`open` then :meth:`serve` (blocks until it dies).
 
@@ -355,8 +410,12 @@ class Emulator:
         self.cfg = config
         self.out = out or sys.stdout
         self.params = load(config.params)
-        self.p_max = self.params.max_power_W
-        self.plant = _WristTwin(self.params, config.imu_noise_deg, config.seed)
+        #: modules (IMUs) of the twin
+        self.n_modules = 1 if config.arm is None else int(config.arm.n_modules)
+        self.plant: Any = (_WristTwin(self.params, config.imu_noise_deg, config.seed)
+                           if config.arm is None
+                           else _ArmTwin(config.arm, config.imu_noise_deg, config.seed))
+        self.p_max = self.plant.p_max
         self.pose = self.plant.reset()
         #: the fans wired to the emulated rig (None: none)
         self.fan: FanModel | None = None
@@ -376,7 +435,7 @@ class Emulator:
         self._speed_ticks = 0
         self.fan_rpm = [0] * len(config.fan_channels)
         for _ in range(int(round(config.settle_s / TICK_S))):
-            self.pose = self.plant.step(np.zeros(3), self._fan_multiplier(0.0))
+            self.pose = self.plant.step(np.zeros(3 * self.n_modules), self._fan_multiplier(0.0))
         self.rng = np.random.default_rng(config.seed)
         self.q_base = quat_mul(
             quat_from_axis_angle((0, 0, 1), math.radians(config.base_heading_deg)),
@@ -395,6 +454,8 @@ class Emulator:
         self.imu_last_t = 0.0
         self.imu_q = (1.0, 0.0, 0.0, 0.0)
         self.imu_euler = (0.0, 0.0, 0.0)
+        #: quaternion of every module's IMU (module 1's is imu_q)
+        self.imu_qs: list[tuple[float, ...]] = [self.imu_q] * self.n_modules
         self.stats = {"ticks": 0, "rx_frames": 0, "rx_rejected": 0, "tx_frames": 0,
                       "tx_dropped": 0, "rx_dropped": 0, "overruns": 0, "boots": 0}
         self._trace: TextIO | None = None
@@ -636,7 +697,7 @@ class Emulator:
                 fw.armed = True
                 fw.last_cmd_ms = now_ms
         elif isinstance(msg, proto.Configure):
-            if msg.fan_mask & ~FAN_ALLOWED_MASK or not 1 <= msg.n_imus <= 1:
+            if msg.fan_mask & ~FAN_ALLOWED_MASK or not 1 <= msg.n_imus <= IMU_MAX:
                 self._nak(msg, proto.NakCode.BAD_VALUE, t_emu)
             else:
                 fw.zero()
@@ -742,17 +803,22 @@ class Emulator:
         self.stats["ticks"] += 1
         stalled = c.imu_stall_after_s is not None and t_emu >= c.imu_stall_after_s
         if not stalled:
-            qp = plate_quaternion(*self.pose)
-            q = quat_mul(quat_mul(self.q_base, qp), self.q_mount)
-            self.imu_q = tuple(float(v) for v in q)
-            self.imu_euler = quat_to_euler(q)
+            qs = []
+            plate = np.array([1.0, 0.0, 0.0, 0.0])
+            for th, ph in np.reshape(self.pose, (-1, 2)):  # plate i: modules 1..i composed
+                plate = quat_mul(plate, plate_quaternion(float(th), float(ph)))
+                qs.append(tuple(float(v) for v in
+                                quat_mul(quat_mul(self.q_base, plate), self.q_mount)))
+            self.imu_qs = qs
+            self.imu_q = qs[0]
+            self.imu_euler = quat_to_euler(qs[0])
             self.imu_last_t = t_emu
         age_ms = int(round((t_emu - self.imu_last_t) * 1000))
         if c.imu_pty:
             if not stalled:
                 self._write_imu(t_emu)
             age_ms = 0xFFFF  # the Mega itself has no IMU
-        if age_ms > IMU_STALE_MS:
+        if age_ms > IMU_STALE_MS or fw.n_imus > self.n_modules:  # (an IMU not wired)
             fw.faults |= int(proto.FaultFlag.IMU_STALE)
         else:
             fw.faults &= ~int(proto.FaultFlag.IMU_STALE)
@@ -765,8 +831,21 @@ class Emulator:
                 quaternion=(1.0, 0.0, 0.0, 0.0) if c.imu_pty else self.imu_q,
                 euler=(0.0, 0.0, 0.0) if c.imu_pty else self.imu_euler,
                 duties=tuple(fw.duties), seq=fw.tx_seq), t_emu)
+            if fw.n_imus > 1:
+                self._send(self._imu_telemetry(now_ms, age_ms), t_emu)
             if fw.fan_mask:
                 self._send(self._fan_telemetry(now_ms), t_emu)
+
+    def _imu_telemetry(self, now_ms: int, age_ms: int) -> proto.ImuTelemetry:
+        """IMUs 2 .. n_imus (Serial2, Serial3); one the twin does not have never reports."""
+        idx = tuple(range(1, self.fw.n_imus))
+        wired = [i < self.n_modules for i in idx]
+        return proto.ImuTelemetry(
+            time_ms=now_ms, indices=idx,
+            ages_ms=tuple(min(age_ms, 0xFFFE) if w else 0xFFFF for w in wired),
+            timestamps_us=tuple(int(self.imu_last_t * 1e6) if w else 0 for w in wired),
+            quaternions=tuple(self.imu_qs[i] if w else (1.0, 0.0, 0.0, 0.0)
+                              for i, w in zip(idx, wired, strict=True)))
 
     # ------------------------------------------------------------------ main loop
     def _poll_connection(self, t_emu: float) -> bool:

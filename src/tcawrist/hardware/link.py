@@ -76,6 +76,8 @@ _HOST_TYPES = (proto.Hello, proto.Heartbeat, proto.Stop, proto.ClearFaults, prot
 N_CHANNELS = 12
 #: Channels the firmware lets the host make fans (``config.h`` ``FAN_ALLOWED_MASK``).
 FAN_CHANNELS_ALLOWED = (3, 4, 5, 9, 10)
+#: N100 ports of the Mega (Serial1..Serial3): the most modules a rig has.
+MAX_IMUS = 3
 
 
 class RigError(RuntimeError):
@@ -199,10 +201,11 @@ class LinkConfig:
     baudrate
         Host link rate (250000, exact on the 16 MHz Mega).
     channels
-        Firmware channel driving TCA (side) 1, 2, 3.
+        Firmware channel driving TCA (side) 1, 2, 3; for an arm of N modules, 3N channels,
+        module-major (module 1's TCAs 1, 2, 3 first).
     resistance_ohm
-        Electrical resistance of each of the three channels' loads (Ω; with several TCAs
-        in parallel per side, their parallel resistance).
+        Electrical resistance of each channel's load (Ω; with several TCAs in parallel per
+        side, their parallel resistance), one per channel.
     supply_voltage_V
         TCA supply voltage (V).
     duty_cap
@@ -220,6 +223,9 @@ class LinkConfig:
         TCA, or one shared; empty: no fans (the firmware is then never sent CONFIGURE, and
         a firmware older than 0.3.0 works as before). A fan takes its whole timer: no TCA
         channel may share it.
+
+    The number of modules is ``len(channels) / 3``; their IMUs are the N100s on the Mega's
+    Serial1 .. SerialN (an arm's IMUs 2 and 3 need firmware 0.3.0: CONFIGURE ``n_imus``).
     """
 
     baudrate: int = HOST_BAUD
@@ -239,15 +245,17 @@ class LinkConfig:
         object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
         object.__setattr__(self, "fan_channels", tuple(int(c) for c in self.fan_channels))
         object.__setattr__(self, "resistance_ohm", tuple(float(r) for r in self.resistance_ohm))
-        if len(self.channels) != 3 or len(set(self.channels)) != 3:
-            raise ValueError(f"LinkConfig.channels: need 3 distinct channels, got "
-                             f"{self.channels}")
+        n = len(self.channels)
+        if n not in (3, 6, 9) or len(set(self.channels)) != n:
+            raise ValueError(f"LinkConfig.channels: need 3 distinct channels (9 for a "
+                             f"3-module arm: three per module, at most {MAX_IMUS} modules), "
+                             f"got {self.channels}")
         if not all(0 <= c < N_CHANNELS for c in self.channels):
             raise ValueError(f"LinkConfig.channels: channels are 0..{N_CHANNELS - 1}, got "
                              f"{self.channels}")
-        if len(self.resistance_ohm) != 3 or not all(r > 0 and math.isfinite(r)
+        if len(self.resistance_ohm) != n or not all(r > 0 and math.isfinite(r)
                                                     for r in self.resistance_ohm):
-            raise ValueError(f"LinkConfig.resistance_ohm: need 3 values > 0, got "
+            raise ValueError(f"LinkConfig.resistance_ohm: need {n} values > 0, got "
                              f"{self.resistance_ohm}")
         if not (math.isfinite(self.supply_voltage_V) and self.supply_voltage_V > 0):
             raise ValueError(f"LinkConfig.supply_voltage_V must be > 0, got "
@@ -264,12 +272,42 @@ class LinkConfig:
         """The fan channels as CONFIGURE's bit mask."""
         return sum(1 << c for c in self.fan_channels)
 
+    @property
+    def n_modules(self) -> int:
+        """Modules (three channels and one IMU each)."""
+        return len(self.channels) // 3
+
+    @property
+    def needs_configure(self) -> bool:
+        """Whether the handshake sends CONFIGURE (fans or more than one IMU)."""
+        return bool(self.fan_channels) or self.n_modules > 1
+
     @classmethod
     def from_params(cls, params: Any, **overrides: Any) -> LinkConfig:
         """Resistance per side and supply voltage from a :class:`~tcawrist.params.WristParams`."""
         r = params.resistance_per_side_ohm
         kw: dict[str, Any] = {"resistance_ohm": (r, r, r),
                               "supply_voltage_V": params.supply.supply_voltage_V}
+        kw.update(overrides)
+        return cls(**kw)
+
+    @classmethod
+    def from_arm(cls, arm: Any, **overrides: Any) -> LinkConfig:
+        """Per-channel resistances (each module's per side) and the supply voltage of an
+        :class:`~tcawrist.arm_params.ArmParams`; channels ``0 .. 3N - 1`` unless given.
+
+        Raises
+        ------
+        ValueError
+            The modules' supply voltages differ (one supply drives every channel).
+        """
+        volts = {float(m.wrist.supply.supply_voltage_V) for m in arm.modules}
+        if len(volts) != 1:
+            raise ValueError(f"the arm's modules have supply voltages {sorted(volts)} V: the "
+                             f"rig drives every channel from one supply; give them one value")
+        r = tuple(float(m.wrist.resistance_per_side_ohm) for m in arm.modules for _ in range(3))
+        kw: dict[str, Any] = {"channels": tuple(range(3 * arm.n_modules)), "resistance_ohm": r,
+                              "supply_voltage_V": volts.pop()}
         kw.update(overrides)
         return cls(**kw)
 
@@ -355,6 +393,8 @@ class RigLink:
         self._latest_t = -math.inf
         self._latest_fans: proto.FanTelemetry | None = None
         self._latest_fans_t = -math.inf
+        self._latest_imus: proto.ImuTelemetry | None = None
+        self._latest_imus_t = -math.inf
         self._dev_seq: int | None = None
         self._replies: list[tuple[float, Any]] = []
         self._lost: str | None = None
@@ -385,6 +425,11 @@ class RigLink:
         """Latest TELEMETRY and its host receive time (``time.monotonic()``)."""
         with self._cond:
             return self._latest, self._latest_t
+
+    def latest_imus(self) -> tuple[proto.ImuTelemetry | None, float]:
+        """Latest IMU_TELEMETRY (an arm's IMUs 2..N) and its host receive time."""
+        with self._cond:
+            return self._latest_imus, self._latest_imus_t
 
     def latest_fans(self) -> tuple[proto.FanTelemetry | None, float]:
         """Latest FAN_TELEMETRY and its host receive time (None before the first one)."""
@@ -464,6 +509,7 @@ class RigLink:
         self._dev_seq = None
         self._latest, self._latest_t = None, -math.inf
         self._latest_fans, self._latest_fans_t = None, -math.inf
+        self._latest_imus, self._latest_imus_t = None, -math.inf
         self._replies.clear()
         self._bytes_rx = 0
         self._clock = []
@@ -576,6 +622,9 @@ class RigLink:
                 if isinstance(m, proto.FanTelemetry):
                     self._latest_fans, self._latest_fans_t = m, now
                     continue
+                if isinstance(m, proto.ImuTelemetry):
+                    self._latest_imus, self._latest_imus_t = m, now
+                    continue
                 if isinstance(m, proto.HelloReply) and self.hello is not None:
                     self.stats.reboots += 1
                     self._rebooted = True
@@ -656,28 +705,30 @@ class RigLink:
         self.last_duties = d + (0,) * (N_CHANNELS - len(d))
 
     def watts_to_duties(self, watts: Any) -> tuple[np.ndarray, np.ndarray]:
-        """Duties for three powers and the powers they produce.
+        """Duties for the channels' powers and the powers they produce.
 
         Parameters
         ----------
         watts
-            Powers of TCA (side) 1, 2, 3 (W); NaN and negative values become 0.
+            Powers of TCA (side) 1, 2, 3 (W; 3N for an arm, module-major); NaN and negative
+            values become 0.
 
         Returns
         -------
-        duties : ndarray of int (3,)
+        duties : ndarray of int (3N,)
             ``round(P / P_max * 65535)`` clipped to ``[0, cap]``.
-        commanded_W : ndarray (3,)
+        commanded_W : ndarray (3N,)
             ``duty / 65535 * P_max`` (W).
         """
-        w = np.asarray(watts, float).reshape(3)
+        w = np.asarray(watts, float).reshape(len(self.config.channels))
         w = np.where(np.isfinite(w), np.maximum(w, 0.0), 0.0)
         pmax = self.config.max_power_W
         duty = np.clip(np.rint(w / pmax * proto.DUTY_FULL_SCALE), 0, self.cap_duty).astype(int)
         return duty, duty / proto.DUTY_FULL_SCALE * pmax
 
     def set_powers(self, watts: Any) -> np.ndarray:
-        """Command the three TCA powers (W); returns what was commanded after the cap (W).
+        """Command the TCA powers (W, one per channel); returns what was commanded after the
+        cap (W).
 
         Raises
         ------
@@ -824,26 +875,34 @@ class RigLink:
             self._rebooted = False
         return rep
 
-    def _configure(self, rep: proto.HelloReply) -> None:
-        """CONFIGURE the fans (only when there are any: an older firmware works as before)."""
+    def _configure_msg(self) -> proto.Configure:
         c = self.config
-        if not c.fan_channels:
+        return proto.Configure(fan_mask=c.fan_mask, n_imus=c.n_modules)
+
+    def _configure(self, rep: proto.HelloReply) -> None:
+        """CONFIGURE the fans and the IMUs (only for fans or an arm: an older firmware
+        works as before for a wrist without fans)."""
+        c = self.config
+        if not c.needs_configure:
             return
-        got = self._request_reply(proto.Configure(fan_mask=c.fan_mask, n_imus=1))
+        got = self._request_reply(self._configure_msg())
         if isinstance(got, proto.Ack):
             return
         fw = ".".join(map(str, rep.firmware_version))
+        what = " and ".join(w for w, on in (("fan", bool(c.fan_channels)),
+                                            (f"{c.n_modules}-IMU", c.n_modules > 1)) if on)
         if isinstance(got, proto.Nak) and got.code == proto.NakCode.UNKNOWN_TYPE:
-            why = "it has no fan support (CONFIGURE is new in 0.3.0): flash this firmware"
+            why = (f"it has no {what} support (CONFIGURE is new in 0.3.0): flash this "
+                   f"firmware")
         elif isinstance(got, proto.Nak):
             code = (proto.NakCode(got.code).name if got.code in proto.NakCode._value2member_map_
                     else str(got.code))
-            why = (f"it refuses fans on channels {', '.join(map(str, c.fan_channels))} "
-                   f"({code}): it was built with another FAN_ALLOWED_MASK")
+            why = (f"it refuses fans on channels {list(c.fan_channels)} with {c.n_modules} "
+                   f"IMU(s) ({code}): it was built with another FAN_ALLOWED_MASK")
         else:
             why = "no answer to CONFIGURE"
         raise FirmwareMismatchError(f"rig port {self.port}: firmware {fw}: {why} "
-                                    f"(docs/hardware.md, fans)")
+                                    f"(docs/hardware.md)")
 
     def rehandshake_after_reboot(self) -> None:
         """After an unexpected HELLO_REPLY: clear faults, restore the caps and the fans."""
@@ -852,8 +911,8 @@ class RigLink:
             caps[ch] = self.cap_duty
         self.clear_faults()
         self._request(proto.SetCaps(duties=tuple(caps)))
-        if self.config.fan_channels:
-            self._request(proto.Configure(fan_mask=self.config.fan_mask, n_imus=1))
+        if self.config.needs_configure:
+            self._request(self._configure_msg())
 
     def reconnect(self, timeout_s: float) -> proto.HelloReply:
         """Reopen the same port path and redo the handshake, for up to ``timeout_s``.

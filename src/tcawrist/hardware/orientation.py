@@ -23,6 +23,13 @@ Frames and conventions (``docs/hardware.md``, "Calibration"):
   ``phi = atan2(n_y, n_x)``), so a small twist about the normal (IMU noise, mounting
   error) does not leak into the pose; ``phi = 0`` where ``theta = 0``.
 
+An arm of N modules has one N100 per end plate. Calibrated as above, IMU ``i`` gives
+plate ``i``'s orientation ``P_i`` in the base frame (all IMUs recorded at the same rest
+pose); module ``i``'s pose is that of ``P_(i-1)^-1 P_i``, its end plate against its base
+(the end plate of module ``i - 1``; the mount for module 1): :func:`relative_poses`. A
+calibration file of an arm holds one ``[[imu]]`` table per IMU (:func:`save_calibrations`,
+:func:`load_calibrations`).
+
 Quaternions are ``(w, x, y, z)`` with the Hamilton product.
 """
 
@@ -41,6 +48,9 @@ import numpy as np
 __all__ = [
     "CalibrationError",
     "Calibration",
+    "relative_poses",
+    "save_calibrations",
+    "load_calibrations",
     "quat_mul",
     "quat_conj",
     "quat_normalize",
@@ -317,3 +327,110 @@ class Calibration:
             raise CalibrationError(f"{path}: {exc}") from exc
         except (TypeError, ValueError) as exc:
             raise CalibrationError(f"{path}: invalid value: {exc}") from exc
+
+
+def relative_poses(calibrations: Sequence[Calibration],
+                   quaternions: Sequence[Sequence[float]]) -> np.ndarray:
+    """Module poses ``[theta_1, phi_1, ..., theta_N, phi_N]`` (rad) of an arm's IMUs.
+
+    Parameters
+    ----------
+    calibrations
+        One :class:`Calibration` per IMU, module 1 (at the mount) first.
+    quaternions
+        The IMUs' readings, in the same order.
+    """
+    if len(calibrations) != len(quaternions):
+        raise CalibrationError(f"relative_poses: {len(calibrations)} calibrations for "
+                               f"{len(quaternions)} IMUs")
+    out = np.empty(2 * len(calibrations))
+    prev_inv = np.array([1.0, 0.0, 0.0, 0.0])
+    for i, (cal, q) in enumerate(zip(calibrations, quaternions, strict=True)):
+        plate = cal.plate_quaternion(q)
+        out[2 * i:2 * i + 2] = pose_from_plate_quaternion(quat_mul(prev_inv, plate))
+        prev_inv = quat_conj(plate)
+    return out
+
+
+def save_calibrations(calibrations: Sequence[Calibration], path: str | Path) -> Path:
+    """Write the calibrations of an arm's IMUs (``.toml`` or ``.json``); one IMU is written
+    as :meth:`Calibration.save` writes it."""
+    path = Path(path)
+    cals = list(calibrations)
+    if len(cals) == 1:
+        return cals[0].save(path)
+    if path.suffix == ".json":
+        text = json.dumps({"imu": [c.to_dict() for c in cals]}, indent=2) + "\n"
+    elif path.suffix == ".toml":
+        def fl(v: Sequence[float]) -> str:
+            return "[" + ", ".join(repr(float(x)) for x in v) + "]"
+
+        parts = ["# tcawrist IMU calibration of an arm (docs/hardware.md): one [[imu]] per "
+                 "module,\n# from the mount to the tip. Quaternions are (w, x, y, z).\n"]
+        for c in cals:
+            d = c.to_dict()
+            parts.append(f"\n[[imu]]\nrest_quaternion = {fl(d['rest_quaternion'])}\n"
+                         f"mount_quaternion = {fl(d['mount_quaternion'])}\n"
+                         f"mount_yaw_deg = {d['mount_yaw_deg']!r}\nsamples = {d['samples']}\n"
+                         f"rest_spread_deg = {d['rest_spread_deg']!r}\n"
+                         f"note = {json.dumps(d['note'])}\n")
+        text = "".join(parts)
+    else:
+        raise CalibrationError(f"{path}: calibration files end in .toml or .json")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text(text)
+    tmp.replace(path)
+    return path
+
+
+def load_calibrations(path: str | Path, n: int) -> list[Calibration]:
+    """The calibrations of ``n`` IMUs from a file: ``[[imu]]`` tables, or (``n = 1``) a file
+    of :meth:`Calibration.save`.
+
+    Raises
+    ------
+    CalibrationError
+        Missing or unreadable file, another number of IMUs, invalid values.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise CalibrationError(f"{path}: no such calibration file (create one with "
+                               f"'tcawrist rig calibrate --port PORT --out {path}')")
+    try:
+        if path.suffix == ".json":
+            d = json.loads(path.read_text())
+        elif path.suffix == ".toml":
+            d = tomllib.loads(path.read_text())
+        else:
+            raise CalibrationError(f"{path}: calibration files end in .toml or .json")
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise CalibrationError(f"{path}: cannot parse: {exc}") from exc
+    if not isinstance(d, dict) or "imu" not in d:
+        if n != 1:
+            raise CalibrationError(f"{path}: a calibration of one IMU; the arm has {n} "
+                                   f"(record it with 'tcawrist rig calibrate --arm ...')")
+        return [Calibration.load(path)]
+    tables = d["imu"]
+    if set(d) != {"imu"} or not isinstance(tables, list) or not all(
+            isinstance(t, dict) for t in tables):
+        raise CalibrationError(f"{path}: expected only [[imu]] tables")
+    if len(tables) != n:
+        raise CalibrationError(f"{path}: calibrates {len(tables)} IMU(s), the arm has {n}")
+    out = []
+    for i, t in enumerate(tables):
+        known = {"rest_quaternion", "mount_quaternion", "mount_yaw_deg", "samples",
+                 "rest_spread_deg", "note"}
+        if "rest_quaternion" not in t or set(t) - known:
+            raise CalibrationError(f"{path}: imu[{i + 1}]: needs rest_quaternion, knows "
+                                   f"{', '.join(sorted(known))}")
+        try:
+            out.append(Calibration(
+                rest_quaternion=tuple(t["rest_quaternion"]),
+                mount_quaternion=tuple(t.get("mount_quaternion", (1.0, 0.0, 0.0, 0.0))),
+                samples=int(t.get("samples", 0)),
+                rest_spread_deg=float(t.get("rest_spread_deg", 0.0)),
+                note=str(t.get("note", ""))))
+        except (CalibrationError, TypeError, ValueError) as exc:
+            raise CalibrationError(f"{path}: imu[{i + 1}]: {exc}") from exc
+    return out

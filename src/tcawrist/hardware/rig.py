@@ -14,6 +14,11 @@ Time scaling: against the emulator running ``speed`` times faster than real time
 ``time_scale=speed``: the wall-clock period is ``dt / time_scale``, and device-side ages
 are in emulated time.
 
+An arm (a link with 3N channels): N modules, module-major channels, and N IMUs (the
+firmware's Serial1 in TELEMETRY, Serial2 and Serial3 in IMU_TELEMETRY); the measurement is
+``[theta_1, phi_1, ..., theta_N, phi_N]``, each module's end plate against its base
+(:func:`~tcawrist.hardware.orientation.relative_poses`), with one calibration per IMU.
+
 Fans (the link's ``fan_channels``, ``docs/hardware.md``): by default they are inputs of the
 loop, the contract of :class:`~tcawrist.interfaces.PlantSpec` with ``n_fans``: the input is
 the three heater powers (W) then one duty in [0, 1] per fan, and :meth:`RigPlant.apply`
@@ -28,6 +33,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -35,7 +41,7 @@ import numpy as np
 
 from tcawrist.hardware import protocol as proto
 from tcawrist.hardware.link import LinkLostError, N100Reader, RigError, RigLink
-from tcawrist.hardware.orientation import Calibration
+from tcawrist.hardware.orientation import Calibration, relative_poses
 from tcawrist.hardware.therm import HostBoundLimiter
 from tcawrist.interfaces import PlantError, PlantSpec
 
@@ -175,7 +181,8 @@ class RigPlant:
     link
         An open :class:`~tcawrist.hardware.link.RigLink`.
     calibration
-        IMU calibration (rest pose and mounting offset).
+        IMU calibration (rest pose and mounting offset); for an arm, one per IMU (module 1
+        first), or one used for every IMU.
     dt
         Control period (s, device time).
     time_scale
@@ -210,13 +217,14 @@ class RigPlant:
     ----------
     t : float
         Nominal time of the latest sample, ``k dt`` (s).
-    commanded_W : ndarray (3,)
+    commanded_W : ndarray (3N,)
         Last powers sent (W, after the duty cap).
     events : list of str
         What happened (deadline misses, reconnects, reboots).
     """
 
-    def __init__(self, link: RigLink, calibration: Calibration, dt: float, *,
+    def __init__(self, link: RigLink, calibration: Calibration | Sequence[Calibration],
+                 dt: float, *,
                  time_scale: float = 1.0, stale_s: float = 0.1, reconnect_s: float = 3.0,
                  imu: N100Reader | None = None, spin_s: float = 0.001,
                  model: Any = None, device_bound: dict[str, float] | None = None,
@@ -225,7 +233,18 @@ class RigPlant:
             raise ValueError(f"RigPlant: dt must be > 0 s, got {dt}")
         if not (math.isfinite(time_scale) and time_scale > 0):
             raise ValueError(f"RigPlant: time_scale must be > 0, got {time_scale}")
-        self.link, self.calibration, self.imu = link, calibration, imu
+        self.n_modules = link.config.n_modules
+        n_mod = self.n_modules
+        cals = [calibration] * n_mod if isinstance(calibration, Calibration) else list(
+            calibration)
+        if len(cals) != n_mod:
+            raise ValueError(f"RigPlant: {len(cals)} IMU calibrations for {n_mod} modules")
+        if imu is not None and n_mod > 1:
+            raise ValueError("RigPlant: an arm's IMUs are read by the firmware (Serial1-3), "
+                             "not on their own port")
+        self.link, self.imu = link, imu
+        self.calibrations = cals
+        self.calibration = cals[0]
         self.dt = float(dt)
         self.time_scale = float(time_scale)
         self.period_wall = self.dt / self.time_scale
@@ -241,7 +260,8 @@ class RigPlant:
         #: fans commanded by the loop (False: none, or held at FanOptions.hold)
         self.fans_in_loop = self.n_fans > 0 and self.fans.hold is None
         n_in = self.n_fans if self.fans_in_loop else 0
-        self.spec = PlantSpec(dt=self.dt, n_modules=1, n_channels=3 + n_in,
+        self.n_heaters = 3 * n_mod
+        self.spec = PlantSpec(dt=self.dt, n_modules=n_mod, n_channels=3 * n_mod + n_in,
                               max_power_W=np.concatenate([
                                   np.asarray(link.max_power_W, float), np.ones(n_in)]),
                               realtime=True, n_fans=n_in)
@@ -253,12 +273,13 @@ class RigPlant:
         self._fan_seen: tuple[Any, float] | None = None
         self.fan_stall_events = 0
         #: the device's thermal bound tracked on the host (None: not tracked)
-        self.bound = (HostBoundLimiter(3, np.asarray(link.config.max_power_W, float), self.dt,
+        self.bound = (HostBoundLimiter(self.n_heaters, np.asarray(link.config.max_power_W,
+                                                                  float), self.dt,
                                        device_bound) if track_device_bound else None)
         self.bound_clips = 0
         self.t = 0.0
         self.k = 0
-        self.commanded_W = np.zeros(3)
+        self.commanded_W = np.zeros(self.n_heaters)
         self.events: list[str] = []
         self.deadline_misses = 0
         self.periods: list[float] = []
@@ -271,7 +292,52 @@ class RigPlant:
         self._reconnects0 = 0
 
     # ------------------------------------------------------------------ pose
-    def _pose_now(self) -> tuple[float, float]:
+    def _pose_now(self) -> np.ndarray:
+        if self.n_modules > 1:
+            return self._arm_pose_now()
+        return np.asarray(self._wrist_pose_now(), float)
+
+    def _arm_pose_now(self) -> np.ndarray:
+        """The module poses from IMU 1 (TELEMETRY) and IMUs 2..N (IMU_TELEMETRY)."""
+        now = time.monotonic()
+        tel, t_rx = self.link.latest()
+        imus, t_ri = self.link.latest_imus()
+        if tel is None:
+            raise StaleImuError(f"rig port {self.link.port}: no telemetry received")
+        self.last_faults = int(tel.faults)
+        for what, t in (("telemetry", t_rx), ("IMU_TELEMETRY", t_ri)):
+            wall = now - t
+            if wall * self.time_scale > self.stale_s and wall > self._stale_floor:
+                hint = ("" if what == "telemetry" or imus is not None else
+                        ": the firmware does not forward the IMUs of modules 2-3 (CONFIGURE "
+                        "n_imus needs firmware 0.3.0)")
+                raise StaleImuError(f"rig port {self.link.port}: no {what} for "
+                                    f"{1e3 * wall * self.time_scale:.0f} ms (limit "
+                                    f"{1e3 * self.stale_s:.0f} ms){hint}")
+        assert imus is not None
+        host_age = (now - min(t_rx, t_ri)) * self.time_scale
+        ages = [tel.imu_age_ms]
+        quats: list[Any] = [tel.quaternion]
+        for m in range(1, self.n_modules):
+            k = imus.indices.index(m) if m in imus.indices else None
+            ages.append(0xFFFF if k is None else imus.ages_ms[k])
+            quats.append(None if k is None else imus.quaternions[k])
+        for m, a in enumerate(ages):
+            dev = a / 1e3 if a != 0xFFFF else math.inf
+            if dev > self.stale_s:
+                when = "never" if math.isinf(dev) else f"{1e3 * dev:.0f} ms ago"
+                raise StaleImuError(
+                    f"IMU of module {m + 1} stale: the firmware's last N100 frame on Serial"
+                    f"{m + 1} was {when} (limit {1e3 * self.stale_s:.0f} ms); check its wiring "
+                    f"(RX{m + 1} = {('D19', 'D17', 'D15')[m]} via a level shifter) and its baud "
+                    f"rate (115200)")
+        if tel.faults & proto.FaultFlag.IMU_STALE:
+            raise StaleImuError("IMU stale: the firmware flags an IMU of the arm as stale "
+                                "(IMU_STALE)")
+        self.last_age_s = host_age + max(ages) / 1e3
+        return relative_poses(self.calibrations, quats)
+
+    def _wrist_pose_now(self) -> tuple[float, float]:
         now = time.monotonic()
         if self.imu is not None:
             if self.imu.lost:
@@ -322,7 +388,7 @@ class RigPlant:
         if x0 is not None:
             raise ValueError("RigPlant.reset: the rig's state cannot be set (x0 must be None)")
         self._ensure_link()
-        self.commanded_W = self.link.set_powers(np.zeros(3))
+        self.commanded_W = self.link.set_powers(np.zeros(self.n_heaters))
         if self.n_fans:  # full speed until the loop says otherwise (held: their duties)
             self.fan_commanded = self.link.set_fans(
                 self.fans.hold if self.fans.hold is not None else np.ones(self.n_fans))
@@ -368,8 +434,8 @@ class RigPlant:
         if u.shape != (self.spec.n_channels,):
             raise ValueError(f"RigPlant.apply: expected {self.spec.n_channels} inputs, got "
                              f"{u.shape[0]}")
-        fan_u = u[3:]
-        u = u[:3]
+        fan_u = u[self.n_heaters:]
+        u = u[:self.n_heaters]
         if self.bound is not None:  # stay below the device's own thermal cut
             cap = self.bound.cap()
             over = u > cap + 1e-12
@@ -409,7 +475,7 @@ class RigPlant:
         loop's end and any failure)."""
         try:
             if self.link.is_open:
-                self.commanded_W = self.link.set_powers(np.zeros(3))
+                self.commanded_W = self.link.set_powers(np.zeros(self.n_heaters))
                 if self.n_fans:
                     self.fan_commanded = self.link.set_fans(np.ones(self.n_fans))
         except RigError:
@@ -495,7 +561,7 @@ class RigPlant:
                                               if self.fan_stalled[k]]}
         return out
 
-    def wait_next(self) -> tuple[float, float]:
+    def wait_next(self) -> np.ndarray:
         """Sleep until the next period boundary; return the pose there (see :meth:`advance`)."""
         boundary = self._t0 + (self.k + 1) * self.period_wall
         now = time.monotonic()
@@ -504,6 +570,9 @@ class RigPlant:
             self.deadline_misses += missed
             self.k += missed
             boundary = self._t0 + (self.k + 1) * self.period_wall
+            if self.bound is not None:  # the last command held for the skipped periods too
+                for _ in range(missed):
+                    self.bound.advance(self.commanded_W)
         while True:
             left = boundary - time.monotonic()
             if left <= 0:
