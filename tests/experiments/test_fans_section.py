@@ -31,7 +31,7 @@ def _section(quick: bool = False) -> fx.FanSection:
     rep = FanBoundReport("calibrated", 15.0, 3.0, 0.7, 0.0661, 0.1114, 0.1778, 0.12, 0.83)
     errs = {(sp, fans): (0.0 if fans or sp < 3 else 4.84) for sp in fx.SPEEDUPS
             for fans in (False, True)}
-    bound = fx.FanBoundResult("calibrated", 0.7, rep, errs)
+    bound = fx.FanBoundResult("calibrated", 0.7, rep, errs, {0.35: 0.0800})
     bw = {(lab, fans): fx.FanBandwidthResult(lab, fans, ControllerKind.PID_TUNED,
                                              0.05 * (1 + fans), ((0.005, 0.2, True, 0, 0),),
                                              120.0 + 10 * fans)
@@ -59,6 +59,7 @@ def test_every_number_of_fans_json_has_a_provenance() -> None:
     assert tags["bound/passive_limit_Hz"] == "fitted"  # the audit's number, the audit's tag
     assert tags["bound/circle_min_error_deg/x3/passive"] == "fitted"
     assert tags["bound/fan_limit_Hz"] == "predicted"
+    assert tags["bound/reference_limits_Hz/0.35"] == "predicted"
     assert tags["tracking/nmpc/fans/star/x2/fan_J_per_cycle"] == "predicted"
     assert tags["bandwidth/pid/fans/frequency_Hz"] == "predicted"
     assert "fan/max_gain" not in tags  # a setting
@@ -70,7 +71,8 @@ def test_the_formatter_marks_every_number_and_names_the_bounds() -> None:
     md = fx.format_fan_section(_section(), ("fans_top",))
     assert md.startswith("## Beyond the paper: active cooling")
     assert "| passive cooling | 0.0661 ᶠ |" in md
-    assert "| fans, g_max = 0.7 | 0.1114 ᵖ |" in md
+    assert "| fans, g_max = 0.7 (this section) | 0.1114 ᵖ |" in md
+    assert "| fans, g_max = 0.35 | 0.0800 ᵖ |" in md
     assert "| g_max needed for 0.12 Hz | 0.830 ᵖ |" in md
     # one tracking row per run, 36; star and square have no LP bound
     rows = [r for r in md.splitlines() if r.startswith(("| circle |", "| star |",

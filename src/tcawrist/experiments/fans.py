@@ -46,7 +46,8 @@ from tcawrist.experiments.tracking import (
 from tcawrist.params import FanParams, WristParams
 
 __all__ = ["FanVariantError", "fan_variant", "is_fan_kind", "with_fans", "without_fans",
-           "FAN_GAIN", "SPEEDUPS", "FAN_CONTROLLERS", "FanBoundTask", "FanBoundResult",
+           "FAN_GAIN", "REFERENCE_GAINS", "SPEEDUPS", "FAN_CONTROLLERS", "FanBoundTask",
+           "FanBoundResult",
            "FanBandwidthTask", "FanBandwidthResult", "FanTrackKey", "FanTrackTask",
            "FanTrackResult", "FanSection", "FAN_TASK_TYPES", "plan_fans", "fan_energy",
            "format_fan_section", "FAN_QUANTITIES", "fan_provenance", "FANS_FORMAT"]
@@ -102,9 +103,13 @@ def without_fans(p: WristParams) -> WristParams:
 
 
 # ----------------------------------------------------------------------- the section's setup
-#: The fan gain of the section (``[fan] max_gain``): the default of docs/fans.md unless the
-#: main preset has its own ``[fan]`` section.
-FAN_GAIN: float | None = None
+#: The fan gain of the section (``[fan] max_gain``): a fan aimed at a bare 1.5 mm coil, 3 m/s
+#: of air over the 60 % of its surface in the cross-flow (the forced-convection estimate of
+#: docs/fans.md: g = 1.46).
+FAN_GAIN: float | None = 1.5
+#: Further gains whose fan-limited bound the section shows beside its own: the published
+#: rigs' 42 % cut of the cooling time (g = 0.7, the [fan] default; docs/fans.md).
+REFERENCE_GAINS: tuple[float, ...] = (0.7,)
 #: Speed-ups over the paper's periods (:data:`tcawrist.experiments.tracking.PERIODS_S`).
 SPEEDUPS = (1, 2, 3)
 #: ``label -> passive kind``: the best NMPC and the tuned PID (the fan variants of each run
@@ -148,12 +153,16 @@ class FanBoundResult:
     circle_min_error_deg
         ``{(speed-up, fans): least achievable largest top-view error}`` of the tracking
         circle (radius of the matrix's sizes) at ``speed-up / period``.
+    reference_limits_Hz
+        ``{gain: fan-limited limit of the 15° circle within 3°}`` of
+        :data:`REFERENCE_GAINS`.
     """
 
     preset: str
     max_gain: float
     report: Any
     circle_min_error_deg: Mapping[tuple[int, bool], float]
+    reference_limits_Hz: Mapping[float, float] = field(default_factory=dict)
     wall_s: float = field(default=0.0, compare=False)
 
 
@@ -175,7 +184,11 @@ class FanBoundTask:
     def run(self, out: Path | None = None) -> FanBoundResult:
         """Run the linear programmes (no log)."""
         from tcawrist.analysis.audit import circle_min_error
-        from tcawrist.analysis.fans import circle_min_error_fans, fan_bound
+        from tcawrist.analysis.fans import (
+            circle_frequency_limit_within_fans,
+            circle_min_error_fans,
+            fan_bound,
+        )
         from tcawrist.model import WristModel
 
         t0 = time.perf_counter()
@@ -190,7 +203,11 @@ class FanBoundTask:
             f = sp / PERIODS_S["circle"]
             errs[(sp, False)] = math.degrees(circle_min_error(model, th, f))
             errs[(sp, True)] = math.degrees(circle_min_error_fans(model, th, f, g))
-        return FanBoundResult(self.preset, g, rep, errs, time.perf_counter() - t0)
+        th15 = math.radians(BANDWIDTH_THETA_DEG)
+        refs = {float(r): circle_frequency_limit_within_fans(
+            model, th15, BANDWIDTH_TOLERANCE_FRAC * th15, r) for r in REFERENCE_GAINS
+            if r != g}
+        return FanBoundResult(self.preset, g, rep, errs, refs, time.perf_counter() - t0)
 
 
 # ----------------------------------------------------------------------- bandwidth
@@ -435,7 +452,9 @@ class FanSection:
                 "limit_instant_cooling_Hz": b.limit_instant_cooling_Hz,
                 "target_Hz": b.target_Hz, "gain_for_target": b.gain_for_target,
                 "circle_min_error_deg": {f"x{sp}/{_cooling(fans)}": v for (sp, fans), v
-                                         in sorted(self.bound.circle_min_error_deg.items())}}
+                                         in sorted(self.bound.circle_min_error_deg.items())},
+                "reference_limits_Hz": {f"{g:g}": v for g, v
+                                        in sorted(self.bound.reference_limits_Hz.items())}}
         out["bandwidth"] = {
             f"{lab}/{_cooling(fans)}": {
                 "controller": r.controller.value, "frequency_Hz": r.frequency_Hz,
@@ -531,7 +550,10 @@ def format_fan_section(sec: FanSection, figures: Sequence[str] = ()) -> str:
         md += ["### Bounds no controller can beat (the audit's LP)\n", _table(
             ("15° circle within 3°", "frequency limit (Hz)"),
             [("passive cooling", _n(r.passive_limit_Hz, "bound/passive_limit_Hz", 4)),
-             (f"fans, g_max = {g:g}", _n(r.fan_limit_Hz, "bound/fan_limit_Hz", 4)),
+             (f"fans, g_max = {g:g} (this section)", _n(r.fan_limit_Hz, "bound/fan_limit_Hz",
+                                                         4)),
+             *((f"fans, g_max = {rg:g}", _n(v, f"bound/reference_limits_Hz/{rg:g}", 4))
+               for rg, v in sorted(b.reference_limits_Hz.items())),
              ("instant cooling (any fan)", _n(r.limit_instant_cooling_Hz,
                                               "bound/limit_instant_cooling_Hz", 4))]
             + ([(f"g_max needed for {r.target_Hz:g} Hz", _n(r.gain_for_target,
