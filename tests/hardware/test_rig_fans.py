@@ -19,7 +19,7 @@ from tcawrist.hardware import protocol as proto
 from tcawrist.hardware.emulator import TWIN_THERM, EmulatorProcess, therm_args
 from tcawrist.hardware.link import LinkConfig, RigLink, check_fan_channels
 from tcawrist.hardware.orientation import Calibration
-from tcawrist.hardware.rig import FanOptions, RigPlant, fan_columns
+from tcawrist.hardware.rig import FanOptions, RigPlant, fan_telemetry_columns
 from tcawrist.hardware.runlog import rig_columns
 
 SPEED = 4.0
@@ -47,7 +47,8 @@ def test_fan_channels_in_the_loop_and_a_stalled_fan() -> None:
         spec = plant.spec
         assert (spec.n_channels, spec.n_fans, spec.n_heaters) == (6, 3, 3)
         np.testing.assert_array_equal(spec.max_power_W[3:], [1.0, 1.0, 1.0])
-        assert plant.telemetry_columns[-len(fan_columns(3)):] == fan_columns(3)
+        assert plant.telemetry_columns[-4:] == fan_telemetry_columns(3)
+        assert fan_telemetry_columns(3) == ("fan1_rpm", "fan2_rpm", "fan3_rpm", "fans_stalled")
         plant.reset()
         u = np.array([1.0, 0.0, 0.0, 1.0, 1.0, 0.25])
         rows = _advance_until(plant, 4.0, u)
@@ -56,7 +57,7 @@ def test_fan_channels_in_the_loop_and_a_stalled_fan() -> None:
         ft, _ = link.latest_fans()
     assert ft is not None and ft.fan_mask == 0x38 and ft.duties == (65535, 65535, 16384)
     last = rows[-1]
-    assert last["fan1_duty"] == 1.0 and last["fan3_duty"] == pytest.approx(0.25, abs=1e-4)
+    assert "fan1_duty" not in last  # the loop logs the applied duties (apply's return)
     assert last["fan1_rpm"] == pytest.approx(3000, abs=5)
     assert last["fan2_rpm"] == 0.0  # stalled
     assert last["fan3_rpm"] == pytest.approx(750, abs=5)  # 0.25 x 3000 rpm, not stalled
@@ -91,6 +92,7 @@ def test_held_fans_keep_the_wrist_contract_and_log_their_duty(tmp_path: Path) ->
     assert ft is not None and ft.duties == (65535,)
     cols = rig_columns(1, 3, plant.telemetry_columns)
     assert cols[-3:] == ("fan1_duty", "fan1_rpm", "fans_stalled")
+    assert plant.telemetry_columns[-3:] == fan_telemetry_columns(1, held=True)
 
 
 def test_fan_channel_rules() -> None:
@@ -137,7 +139,7 @@ def test_cli_rig_run_with_fans_against_the_emulator(tmp_path: Path,
     assert r.exit_code == 0, r.output
     log = tmp_path / "run" / "rig_circle_pid.csv"
     header = log.read_text().splitlines()[0].split(",")
-    assert header[-7:] == list(fan_columns(3))
+    assert header[-7:] == list(fan_telemetry_columns(3, held=True))
     last = dict(zip(header, log.read_text().splitlines()[-2].split(","), strict=True))
     assert float(last["fan1_duty"]) == 1.0 and float(last["fan3_duty"]) == 0.0
     # 0.5 x 3000 rpm (the fans start the run at full speed: the tail of the spin-down)
@@ -148,10 +150,44 @@ def test_cli_rig_run_with_fans_against_the_emulator(tmp_path: Path,
     assert summary["fans"]["stall_events"] == 0 and summary["fans"]["in_loop"] is False
 
 
+@pytest.mark.slow
+def test_cli_rig_run_with_a_fan_controller_against_the_emulator(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The fans as loop inputs: the paper's PID with its fan policy (pid-paper-fans) behind
+    the loop's FanGuard, through RigPlant's fan channels and the emulated fans."""
+    import tcawrist.cli.rig as rig_cli
+
+    monkeypatch.setattr(rig_cli, "_memory_path", lambda port: tmp_path / "thermal.json")
+    model = _fan_model_file(tmp_path)
+    with EmulatorProcess("--speed", "5", "--fan-channels", "3,4,5",
+                         *therm_args(TWIN_THERM)) as emu:
+        r = CliRunner().invoke(rig_cli.make_app(), [
+            "run", "--port", emu.path, "--duration", "6", "--speed", "5", "--model",
+            str(model), "--controller", "pid-paper-fans", "--therm", "c_min_J_per_K=0.76",
+            "--therm", "lambda_min_W_per_K=0.0214", "--out", str(tmp_path / "run")])
+    assert r.exit_code == 0, r.output
+    log = tmp_path / "run" / "rig_circle_pid-paper-fans.csv"
+    lines = log.read_text().splitlines()
+    header = lines[0].split(",")
+    for c in ("fan1_duty", "fan3_req_duty", "fan2_rpm", "fans_stalled", "P3_W"):
+        assert c in header
+    assert "P4_W" not in header
+    rows = [dict(zip(header, x.split(","), strict=True)) for x in lines[1:-1]]
+    duties = np.array([[float(r[f"fan{k}_duty"]) for k in (1, 2, 3)] for r in rows])
+    assert set(np.unique(duties)) <= {0.0, 1.0} and duties.max() == 1.0  # on/off policy
+    on = [r for r in rows if float(r["fan1_duty"]) == 1.0]
+    assert on and max(float(r["fan1_rpm"]) for r in on) > 2000  # the emulated fan turns
+    summary = json.loads((tmp_path / "run" / "rig_circle_pid-paper-fans_metrics.json")
+                         .read_text())
+    assert summary["fans"]["in_loop"] is True and summary["stop_reason"] == "completed"
+
+
 @pytest.mark.parametrize(("args", "message"), [
     (["--fan-duty", "1"], "has no [fan] section"),
     (["--model", "{fans}", "--fan-duty", "2"], "--fan-duty: need 1 or 3 duties in [0, 1]"),
-    (["--model", "{fans}"], "--fan-duty: --model"),
+    (["--model", "{fans}", "--fan-duty", "1", "--controller", "nmpc-fans"],
+     "--fan-duty: holds the fans at a fixed duty, but 'nmpc-fans' drives them"),
+    (["--controller", "pid-paper-fans"], "--controller: controller 'pid-paper-fans' drives fans"),
     (["--model", "{fans}", "--fan-duty", "1", "--fan-channels", "3,4"],
      "--fan-channels: the [fan] section has 3 fan(s)"),
     (["--model", "{fans}", "--fan-duty", "1", "--channels", "0,1,5"],

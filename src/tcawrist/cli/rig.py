@@ -157,7 +157,7 @@ def _load_rig_arm(text: str) -> Any:
 def _rig_fans(model: str, fan_channels: str | None, fan_duty: str | None, tach: bool
               ) -> tuple[tuple[int, ...], Any]:
     """The fans of ``rig run``: their channels and :class:`FanOptions` (none without a
-    ``[fan]`` section in ``--model``)."""
+    ``[fan]`` section in ``--model``): inputs of the loop, or held at ``--fan-duty``."""
     from tcawrist import params
     from tcawrist.hardware.rig import FanOptions
 
@@ -173,11 +173,8 @@ def _rig_fans(model: str, fan_channels: str | None, fan_duty: str | None, tach: 
     try:
         chans = (parse_fan_channels(fan_channels, fan.count) if fan_channels is not None
                  else DEFAULT_FAN_CHANNELS[fan.placement.value])
-        if fan_duty is None:
-            _fail(f"--fan-duty: --model {model} has {fan.count} fan(s); the controllers "
-                  f"command the heaters only, so give the fans' duty for the run (0..1, one "
-                  f"or {fan.count} values, e.g. --fan-duty 1)")
-        return chans, FanOptions(hold=parse_fan_duty(fan_duty, fan.count), tach=tach)
+        hold = parse_fan_duty(fan_duty, fan.count) if fan_duty is not None else None
+        return chans, FanOptions(hold=hold, tach=tach)
     except ValueError as exc:
         _fail(str(exc))
 
@@ -572,8 +569,9 @@ def make_app() -> typer.Typer:
             "--fan-channels", help="Channels of fan 1, 2, 3 (--model's [fan] section says how "
             "many; default 3,4,5 per TCA, 3 shared).")] = None,
         fan_duty: Annotated[str | None, typer.Option(
-            "--fan-duty", help="The fans' duty for the run, 0..1 (one value or one per fan); "
-            "needed with a [fan] section.")] = None,
+            "--fan-duty", help="Hold the fans at this duty for the run, 0..1 (one value or one "
+            "per fan), with a heater controller; without it the controller commands them "
+            "(pid-paper-fans, pid-tuned-fans, nmpc-fans; any other: fans off).")] = None,
         fan_tach: Annotated[bool, typer.Option(
             "--fan-tach/--no-fan-tach", help="The fans' tachometers are wired: a fan that "
             "reads no rpm at duty >= 0.3 for 2 s counts as stalled (duty 0 in the log).")
@@ -744,7 +742,19 @@ def make_app() -> typer.Typer:
             for msg in reachable(mp, {trajectory: ref}).warnings():
                 console.print(f"[bold yellow]warning[/]: model '{mp.name}': {msg}")
 
-            ctrl = make_controller(kind, mp, dt)
+            if fan_opts is not None and fan_opts.hold is not None:
+                if kind.drives_fans:
+                    _fail(f"--fan-duty: holds the fans at a fixed duty, but '{kind.value}' "
+                          f"drives them; drop --fan-duty (or choose a heater controller)")
+                import dataclasses
+
+                cparams = dataclasses.replace(mp, fan=None)  # the loop sees the heaters only
+            else:
+                cparams = mp
+            try:
+                ctrl = make_controller(kind, cparams, dt)
+            except ValueError as exc:
+                _fail(f"--controller: {exc}")
             cmodel = ctrl.model
             model_name, t_max = mp.name, mp.supply.max_temperature_C
 
@@ -774,7 +784,8 @@ def make_app() -> typer.Typer:
                         "time_scale": speed, "device_clock_ratio": clock}
                 if fan_chans:
                     meta["fan_channels"] = list(fan_chans)
-                    meta["fan_duty"] = list(fan_opts.hold)
+                    meta["fan_duty"] = (list(fan_opts.hold) if fan_opts.hold is not None
+                                        else "loop")
                 if is_arm:
                     meta.update({"arm": a.name, "modules": n_mod, "channels": list(cfg.channels),
                                  "metrics_from_s": lead})
@@ -793,8 +804,8 @@ def make_app() -> typer.Typer:
                                             title=f"tcawrist rig run: {log_path.name}"))
                 try:
                     log_cm = RunLog(log_path, columns=rig_columns(
-                        plant.spec.n_modules, plant.spec.n_channels, plant.telemetry_columns),
-                        meta=meta)
+                        plant.spec.n_modules, plant.spec.n_channels, plant.telemetry_columns,
+                        plant.spec.n_fans), meta=meta)
                 except RunLogExistsError as exc:
                     _fail(str(exc))
                 with log_cm as log, \

@@ -47,7 +47,7 @@ from tcawrist.interfaces import PlantError, PlantSpec
 
 __all__ = [
     "FanOptions",
-    "fan_columns",
+    "fan_telemetry_columns",
     "StaleImuError",
     "TimingStats",
     "timing_stats",
@@ -75,13 +75,15 @@ class StaleImuError(RigError, PlantError):
     """The IMU pose is too old to control on."""
 
 
-def fan_columns(n_fans: int) -> tuple[str, ...]:
-    """Per-period log columns of ``n_fans`` fans: the duty the device applies (0..1), the
-    tachometer (rpm) and a bit mask of the fans counted as stalled (``fans_stalled``)."""
+def fan_telemetry_columns(n_fans: int, held: bool = False) -> tuple[str, ...]:
+    """Per-period log columns a rig adds for ``n_fans`` fans: each fan's tachometer
+    (``fan1_rpm``, rpm) and a bit mask of the fans counted as stalled (``fans_stalled``); with
+    ``held`` fans (not loop inputs, so the loop logs no ``fan1_duty``) also each fan's applied
+    duty first (``fan1_duty``, 0..1, 0 while stalled)."""
     if n_fans == 0:
         return ()
-    cols = [c for k in range(n_fans) for c in (f"fan{k + 1}_duty", f"fan{k + 1}_rpm")]
-    return (*cols, "fans_stalled")
+    duty = [f"fan{k + 1}_duty" for k in range(n_fans)] if held else []
+    return (*duty, *[f"fan{k + 1}_rpm" for k in range(n_fans)], "fans_stalled")
 
 
 @dataclass(frozen=True)
@@ -484,7 +486,8 @@ class RigPlant:
     @property
     def telemetry_columns(self) -> tuple[str, ...]:
         """The columns :meth:`telemetry` returns (for the run log's header)."""
-        return RIG_TELEMETRY_COLUMNS + fan_columns(self.n_fans)
+        return RIG_TELEMETRY_COLUMNS + fan_telemetry_columns(
+            self.n_fans, held=self.n_fans > 0 and not self.fans_in_loop)
 
     def _update_fans(self) -> None:
         """Stall detection from the latest FAN_TELEMETRY (device time)."""
@@ -522,7 +525,7 @@ class RigPlant:
 
     def telemetry(self) -> dict[str, float]:
         """This period's timing and link health (:data:`RIG_TELEMETRY_COLUMNS`) and, with
-        fans, their applied duty, tachometer and stall mask (:func:`fan_columns`)."""
+        fans, their tachometer and stall mask (:func:`fan_telemetry_columns`)."""
         st = self.link.stats
         out = {"period_s": self.periods[-1] if self.periods else math.nan,
                "late_s": self.lates[-1] if self.lates else math.nan,
@@ -534,10 +537,12 @@ class RigPlant:
             ft, _ = self.link.latest_fans()
             chans = self.link.config.fan_channels
             pos = {c: i for i, c in enumerate(sorted(chans))}
+            ok = ft is not None and len(ft.rpm) == len(chans)
+            if not self.fans_in_loop:  # held: the loop does not log them
+                for k in range(self.n_fans):
+                    out[f"fan{k + 1}_duty"] = (0.0 if self.fan_stalled[k]
+                                               else float(self.fan_commanded[k]))
             for k, c in enumerate(chans):
-                ok = ft is not None and len(ft.duties) == len(chans)
-                out[f"fan{k + 1}_duty"] = (ft.duties[pos[c]] / proto.DUTY_FULL_SCALE if ok
-                                           else math.nan)
                 out[f"fan{k + 1}_rpm"] = float(ft.rpm[pos[c]]) if ok else math.nan
             out["fans_stalled"] = float(sum(1 << k for k in range(self.n_fans)
                                             if self.fan_stalled[k]))

@@ -37,15 +37,17 @@ class RunLogExistsError(FileExistsError):
 
 
 def rig_columns(n_modules: int = 1, n_channels: int = 3,
-                telemetry: tuple[str, ...] = RIG_TELEMETRY_COLUMNS) -> tuple[str, ...]:
-    """Columns of a rig log of ``n_modules`` poses and ``n_channels`` inputs, in file order.
+                telemetry: tuple[str, ...] = RIG_TELEMETRY_COLUMNS,
+                n_fans: int = 0) -> tuple[str, ...]:
+    """Columns of a rig log of ``n_modules`` poses and ``n_channels`` inputs (the last
+    ``n_fans`` of them fan duties), in file order.
 
     The loop's schema without the true state (:func:`tcawrist.sim.result.log_columns`), with
     the reference per module for several modules (``ref_theta1_deg, ref_phi1_deg, ...``, as
     the loop's rows have it), then the plant's ``telemetry`` columns
     (:attr:`tcawrist.hardware.rig.RigPlant.telemetry_columns`).
     """
-    names = log_columns(n_modules, n_channels, False, tuple(telemetry))
+    names = log_columns(n_modules, n_channels, False, tuple(telemetry), n_fans)
     if n_modules == 1:
         return names
     refs = {"ref_theta_deg": [f"ref_{q}{m + 1}_deg" for m in range(n_modules)
