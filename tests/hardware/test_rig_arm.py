@@ -193,6 +193,7 @@ def test_arm_loop_over_the_link_matches_the_simulation(tmp_path: Path) -> None:
     assert np.max(res.u) > 1.0 and res.u.shape[1] == 9
 
 
+@pytest.mark.slow
 def test_a_module_without_an_imu_is_named(tmp_path: Path) -> None:
     """A 2-module emulated arm behind a host configured for 3: module 3's IMU never
     reports and the plant refuses to start, naming it."""

@@ -71,6 +71,7 @@ def test_fan_channels_in_the_loop_and_a_stalled_fan() -> None:
     assert first * DT >= FanOptions().stall_after_s
 
 
+@pytest.mark.slow
 def test_held_fans_keep_the_wrist_contract_and_log_their_duty(tmp_path: Path) -> None:
     with EmulatorProcess("--speed", str(SPEED), "--fan-channels", "9",
                          *therm_args(TWIN_THERM)) as emu, \
