@@ -239,6 +239,12 @@ def register(app: typer.Typer) -> None:
                            "yes" if r["ok"] else "no", f"{r['max_true_temperature_C']:.1f}",
                            str(r["fallbacks"]), str(r["guard_clips"]))
         console.print(trials)
+        if limit is not None and found > limit:
+            console.print("[yellow]note[/]: the closed loop is above the physical limit of "
+                          f"'{bound_set.name}': the plant is not that set"
+                          + (" (the twin's conductance grows with temperature and spreads "
+                             "between TCAs, which the audit's nominal set does not)"
+                             if pp is None else ""))
         if found > 0 and found * (1 + precision) ** 2 >= f_max:
             console.print(f"[yellow]note[/]: the closed loop tracked up to the top of the "
                           f"search; raise --f-max (now {f_max:g} Hz) to look further")
