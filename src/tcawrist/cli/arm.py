@@ -34,18 +34,16 @@ def _fail(msg: str) -> NoReturn:
 def arm_params_for(modules: int, arm: str | None) -> Any:
     """The arm of ``--arm`` (a preset or file) or, without it, the default of ``--modules``.
 
-    Three modules: the ``arm3`` preset (3/2/1 TCAs per side, hanging). Another N: N ``mini``
-    modules hanging from the mount with ``min(3, N - i + 1)`` TCAs per side for module i
-    (the mount module carries the most), the masses of ``arm3``'s modules.
+    Without ``--arm``: :func:`tcawrist.experiments.arm.default_arm` (``arm3`` for three
+    modules, else N ``mini`` modules hanging).
 
     Raises
     ------
     ValueError
         Bad count, unreadable arm, or a file whose module count differs from ``modules``.
     """
-    import dataclasses
-
-    from tcawrist.arm_params import ParameterError, load_arm, uniform_arm
+    from tcawrist.arm_params import ParameterError, load_arm
+    from tcawrist.experiments.arm import default_arm
 
     if not 1 <= modules <= 12:
         raise ValueError(f"--modules: must be in 1..12, got {modules}")
@@ -58,15 +56,7 @@ def arm_params_for(modules: int, arm: str | None) -> Any:
             raise ValueError(f"--arm: {arm} has {a.n_modules} modules, --modules says "
                              f"{modules}")
         return a
-    base = load_arm("arm3")
-    if modules == 3:
-        return base
-    m0 = base.modules[0]
-    a = uniform_arm(modules, "mini", counts=[min(3, modules - i) for i in range(modules)],
-                    mounting=base.mounting, base_mass_kg=m0.base_mass_kg,
-                    mounted_mass_kg=m0.mounted_mass_kg, tca_mass_kg=m0.tca_mass_kg,
-                    name=f"arm{modules}")
-    return dataclasses.replace(a, description=f"{modules} mini modules hanging")
+    return default_arm(modules)
 
 
 def parse_pose(text: str, n: int) -> Any:
