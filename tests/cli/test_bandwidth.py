@@ -102,35 +102,58 @@ def test_trial_bound_counts_the_bisection() -> None:
     assert bandwidth_trials_bound(0.01, 0.0101, 0.05) == 1
 
 
-def test_pid_search_beside_the_physical_limit(tmp_path: Path) -> None:
-    """A short real search (PID, coarse bracket): the JSON's frequency is the highest
-    passing trial, every verdict follows the tolerance, the physical limit is not beaten,
-    and the result is not replaced without --overwrite."""
+def _search(tmp_path: Path, *extra: str) -> tuple[object, dict, list[str]]:
     js = tmp_path / "bw.json"
     argv = ["bandwidth", "--controller", "pid-paper", "--f-min", "0.02", "--f-max", "0.2",
-            "--precision", "0.5", "--json", str(js)]
+            "--precision", "0.5", "--json", str(js), *extra]
     r = runner.invoke(app, argv)
     assert r.exit_code == 0, r.output
-    doc = json.loads(js.read_text())
+    return r, json.loads(js.read_text()), argv
+
+
+def test_pid_search_json_and_no_overwrite(tmp_path: Path,
+                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    """A short real search (PID, coarse bracket; the LP replaced by a recorder, it is tested
+    in tests/analysis): the JSON's frequency is the highest passing trial, every verdict
+    follows the tolerance, the limit is the audit's for the same circle and tolerance, and
+    the result is not replaced without --overwrite."""
+    import tcawrist.analysis.audit as audit_mod
+
+    calls = []
+
+    def limit(model, theta, tol, *a, **k):  # noqa: ANN001, ANN002, ANN003, ANN202
+        calls.append((model.params.name, theta, tol))
+        return 0.0661
+
+    monkeypatch.setattr(audit_mod, "circle_frequency_limit_within", limit)
+    r, doc, argv = _search(tmp_path)
+    assert calls == [("calibrated", pytest.approx(math.radians(15)),
+                      pytest.approx(math.radians(3)))]
     out = " ".join(r.output.split())
     assert "pid-paper" in out and "'calibrated'" in out and "calibrated+twin" in out
     assert doc["controller"] == "pid-paper" and doc["plant"] == "calibrated+twin"
     assert doc["fans"] is False and doc["physical_limit_fans_Hz"] is None
+    assert doc["physical_limit_passive_Hz"] == 0.0661
     trials = doc["trials"]
     assert 1 <= len(trials) <= bandwidth_trials_bound(0.02, 0.2, 0.5)
     for t in trials:
         assert t["ok"] == (t["max_error_deg"] <= 3.0)
         assert t["max_true_temperature_C"] <= 150.0 + 1e-6
     passing = [t["frequency_Hz"] for t in trials if t["ok"]]
-    assert doc["frequency_Hz"] == (max(passing) if passing else 0.0)
-    assert 0 < doc["physical_limit_passive_Hz"] < 0.1
-    assert doc["frequency_Hz"] <= doc["physical_limit_passive_Hz"]
-    assert doc["fraction_of_physical_limit"] == pytest.approx(
-        doc["frequency_Hz"] / doc["physical_limit_passive_Hz"])
+    assert doc["frequency_Hz"] == (max(passing) if passing else 0.0) > 0
+    assert doc["fraction_of_physical_limit"] == pytest.approx(doc["frequency_Hz"] / 0.0661)
+    js = tmp_path / "bw.json"
     before = js.read_text()
     r = runner.invoke(app, argv)
     _one_line_error(r, "exists", "--overwrite")
     assert js.read_text() == before
+
+
+@pytest.mark.slow
+def test_pid_search_never_beats_the_physical_limit(tmp_path: Path) -> None:
+    _, doc, _ = _search(tmp_path)
+    assert 0.06 < doc["physical_limit_passive_Hz"] < 0.07  # calibrated: 0.0661 Hz
+    assert 0 < doc["frequency_Hz"] <= doc["physical_limit_passive_Hz"]
 
 
 def test_the_json_is_never_the_model_file(tmp_path: Path) -> None:
