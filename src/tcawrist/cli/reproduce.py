@@ -123,7 +123,7 @@ def _robustness_section(out: Path, samples: int, jobs: int) -> None:
     (out / "report.html").write_text(_html((out / "report.md").read_text(), out))
 
 
-def _arm_section(out: Path, quick: bool) -> None:
+def _arm_section(out: Path, quick: bool, jobs: int) -> None:
     """PID per module against the whole-arm NMPC (every number predicted: out of sample),
     appended to report.md/html and results.json."""
     import dataclasses
@@ -133,13 +133,14 @@ def _arm_section(out: Path, quick: bool) -> None:
     from tcawrist.experiments.report import _html
 
     typer.echo("arm: PID per module and the whole-arm NMPC ...", err=True)
-    rep = arm_report(quick=quick)
+    rep = arm_report(quick=quick, jobs=jobs)
     with (out / "report.md").open("a") as fh:
         fh.write("\n\n## The multi-segment arm (predicted ᵖ)\n\n" + format_arm_report(rep)
                  + "\n")
     res = json.loads((out / "results.json").read_text())
     res["arm"] = {"provenance": "predicted", "quick": rep.quick, "model": rep.model,
-                  "rows": [dataclasses.asdict(r) for r in rep.rows]}
+                  "rows": [dataclasses.asdict(r) for r in rep.rows],
+                  "sweep": None if rep.sweep is None else dataclasses.asdict(rep.sweep)}
     (out / "results.json").write_text(json.dumps(res, indent=2, default=float) + "\n")
     (out / "report.html").write_text(_html((out / "report.md").read_text(), out))
 
@@ -213,7 +214,7 @@ def register(app: typer.Typer) -> None:
         if samples > 0:
             _robustness_section(out, samples, n)
         if (not quick) if arm is None else arm:
-            _arm_section(out, quick)
+            _arm_section(out, quick, n)
         wall = time.perf_counter() - t0
         typer.echo(f"wrote {path}, {out / 'report.html'}, {out / 'results.json'} "
                    f"({wall:.0f} s, {n} jobs)")

@@ -75,6 +75,10 @@ SETTINGS: tuple[str, ...] = (
     "robustness/samples_per_condition", "robustness/failed", "robustness/worst/*/case_id",
     "robustness/worst/*/study", "arm/quick", "arm/model", "arm/rows/*/plant",
     "arm/rows/*/trajectory", "arm/rows/*/controller", "arm/rows/*/solve_*",
+    "arm/sweep/samples", "arm/sweep/seed", "arm/sweep/spread", "arm/sweep/payload_kg*",
+    "arm/sweep/trajectory", "arm/sweep/period_s", "arm/sweep/lead_in_s",
+    "arm/sweep/guard_model_error", "arm/sweep/rows/*/sample", "arm/sweep/rows/*/controller",
+    "arm/sweep/rows/*/errors*", "arm/sweep/rows/*/extra_payload_kg",
 )
 
 #: provenance of each reproduced quantity (fnmatch patterns over results.json paths and
@@ -219,6 +223,15 @@ SECTIONS: tuple[SectionTag, ...] = (
     SectionTag("What the paper's numbers imply", (P, F, T),
                "paper: predicted; calibrated/mini: follow from the fit; plausible: stroke "
                "set to the literature's largest"),
+    SectionTag("Robustness (beyond the paper)", (P,),
+               "controllers on perturbed plants: nothing fitted or tuned to them (the tuned "
+               "PID's gains come from the nominal twin)"),
+    SectionTag("The multi-segment arm (beyond the paper)", (P,),
+               "the arm's controllers on its twin, perturbed twins and a seeded sweep of "
+               "perturbed arms; nothing fitted to the paper's arm"),
+    SectionTag("Beyond the paper: active cooling", (P,),
+               "fans with a gain from a forced-convection estimate (docs/fans.md); bounds "
+               "and closed loops predicted; fans.json tags every number"),
 )
 
 
