@@ -7,7 +7,7 @@ Python included) and the ratio of medians to the wrist NMPC (``nmpc-adaptive``, 
 passive controller: its fans stay off). Controllers:
 
 * ``nmpc-adaptive``: the wrist NMPC (heaters only, 1 s grid, p = 30, N = 10);
-* ``nmpc-fans``: heaters and three fans (0.4 s grid, p = 30, N = 10: a QP of 60
+* ``nmpc-fans``: heaters and three fans (0.41 s grid, p = 30, N = 10: a QP of 60
   variables with 90 linearised guard rows, rebuilt every step);
 * ``nmpc-fans (shared)``: one shared fan (QP of 40 variables).
 

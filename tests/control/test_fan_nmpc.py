@@ -61,7 +61,7 @@ def test_bilinear_prediction_is_exact_and_its_jacobian_is_right(
     x = np.concatenate([U[:, :3].ravel(), U[:, 3:].ravel()])
     T, KP, KW = predict(x)
     # the exact step of Eq. (1) with the multiplier held over each grid step
-    step = ThermalStep(lam, cth, ctrl.thermal.ambient, ctrl.config.step_s)
+    step = ThermalStep(lam, cth, ctrl.thermal.ambient, ctrl.h)
     wbar = np.clip(chain.free[:, None] * g0 + chain.Gam @ (ctrl.E1 @ U[:, 3:]), 0, 1)
     Tk, want = T0, []
     for k in range(p):

@@ -61,10 +61,11 @@ from tcawrist.interfaces import PlantSpec
 from tcawrist.model.compiled import BufferedFunction
 from tcawrist.model.fan import FanModel
 from tcawrist.model.statics import check_model, static_function
-from tcawrist.model.thermal import ThermalStep
+from tcawrist.model.thermal import ThermalStep, thermal_constants
 from tcawrist.model.wrist import WristModel
+from tcawrist.params import WristParams
 
-__all__ = ["FanNmpcConfig", "FanNmpcController", "lag_matrix"]
+__all__ = ["FanNmpcConfig", "FanNmpcController", "lag_matrix", "HORIZON_TIME_CONSTANTS"]
 
 
 @dataclass(frozen=True)
@@ -75,7 +76,10 @@ class FanNmpcConfig:
     ----------
     step_s, prediction_steps, control_steps
         Grid step ``h`` (s), prediction horizon ``p`` and control horizon ``N <= p``
-        (heater and fan moves alike; held after ``N``).
+        (heater and fan moves alike; held after ``N``). ``step_s = None`` (default) scales
+        the horizon with the fans: ``p h = 1.2 C_th / (lambda (1 + g_max / 2))``, 1.2 time
+        constants at half the fans' gain (0.41 s for `calibrated` with ``g_max = 1.5``,
+        0.53 s with 0.7; docs/fans.md, "Grid").
     q_weight, r_weight, s_weight, angle_unit
         Tracking, heater variation and heater magnitude weights, as
         :class:`~tcawrist.control.nmpc_config.NmpcConfig`.
@@ -105,7 +109,7 @@ class FanNmpcConfig:
         QP solver.
     """
 
-    step_s: float = 0.4
+    step_s: float | None = None
     prediction_steps: int = 30
     control_steps: int = 10
     q_weight: tuple[float, float] = (25.0, 25.0)
@@ -132,7 +136,7 @@ class FanNmpcConfig:
     def __post_init__(self) -> None:
         object.__setattr__(self, "angle_unit", AngleUnit(self.angle_unit))
         object.__setattr__(self, "qp_solver", QpSolver(self.qp_solver))
-        if not (math.isfinite(self.step_s) and self.step_s > 0):
+        if self.step_s is not None and not (math.isfinite(self.step_s) and self.step_s > 0):
             raise ValueError(f"FanNmpcConfig.step_s must be > 0 s, got {self.step_s}")
         if self.prediction_steps < 1 or not 1 <= self.control_steps <= self.prediction_steps:
             raise ValueError("FanNmpcConfig: need 1 <= control_steps <= prediction_steps, got "
@@ -162,10 +166,18 @@ class FanNmpcConfig:
         if not (self.ekf_process_std_K > 0 and self.ekf_measurement_std_deg > 0):
             raise ValueError("FanNmpcConfig: EKF noise levels must be > 0")
 
-    @property
-    def horizon_s(self) -> float:
-        """Prediction horizon (s)."""
-        return self.step_s * self.prediction_steps
+    def grid_step(self, params: WristParams) -> float:
+        """The grid step ``h`` (s) for a parameter set with fans (``step_s`` or scaled)."""
+        if self.step_s is not None:
+            return float(self.step_s)
+        lam, cth, _ = thermal_constants(params)
+        g = 0.0 if params.fan is None else params.fan.max_gain
+        tau = float(np.mean(cth / lam)) / (1.0 + 0.5 * g)
+        return HORIZON_TIME_CONSTANTS * tau / self.prediction_steps
+
+
+#: Horizon of the scaled grid, in time constants at half the fans' gain.
+HORIZON_TIME_CONSTANTS = 1.2
 
 
 def lag_matrix(h: float, tau: float, p: int) -> tuple[np.ndarray, np.ndarray]:
@@ -269,8 +281,9 @@ class FanNmpcController:
         self.model, self.config, self.dt, self.fan = model, cfg, float(dt), fan
         self.failure = failure
         self.nf = nf = fan.count
-        p, N, h = cfg.prediction_steps, cfg.control_steps, cfg.step_s
-        self.p, self.N = p, N
+        p, N, h = cfg.prediction_steps, cfg.control_steps, cfg.grid_step(model.params)
+        self.p, self.N, self.h = p, N, h
+        self.horizon_s = h * p
         params = model.params
         self.thermal = ThermalStep.of(params, h)
         self.max_power = np.full(3, params.max_power_W if cfg.max_power_W is None
@@ -335,7 +348,7 @@ class FanNmpcController:
 
     def __repr__(self) -> str:
         c = self.config
-        return (f"FanNmpcController({self.model!r}, fans={self.nf}, h={c.step_s:g} s, "
+        return (f"FanNmpcController({self.model!r}, fans={self.nf}, h={self.h:.3g} s, "
                 f"p={c.prediction_steps}, N={c.control_steps})")
 
     # ------------------------------------------------------------------ loop hooks
@@ -376,9 +389,9 @@ class FanNmpcController:
         of a horizon starting at ``t``, or None."""
         if self._plan is None:
             return None
-        h = self.config.step_s
+        h = self.h
         elapsed = t - self._plan_t
-        if elapsed < -1e-9 or elapsed >= self.config.horizon_s:
+        if elapsed < -1e-9 or elapsed >= self.horizon_s:
             return None
         idx = np.floor((elapsed + h * np.arange(self.N)) / h + 1e-9).astype(int)
         return self._plan[np.minimum(idx, self.N - 1)]
