@@ -1,44 +1,61 @@
-"""Per-step solve time of the NMPC against other solvers on the same problem.
+"""Per-step time of the default NMPC (with its estimator) against acados and other solvers.
 
 Runs one closed loop (2.5 deg circle, 60 s period, plant = model = ``paper``, RK4 plant)
 per solver and horizon, and prints median / p95 / p99 / max of the controller's time per
 step (``StepRecord.solve_time_s``: the whole call, Python and estimator included), the
 ratio of medians to ours, the largest difference of the inputs sent from ours (W), and the
-top-view tracking RMSE, which must agree between the solvers (same OCP).
+top-view tracking RMSE, which must agree between the solvers (same OCP); then the issue's
+goals for the default controller against tuned acados, met or not, with the ratios.
 
-Solvers, all on the identical OCP (quasi-static model, 1 s grid, same cost, bounds,
-T_max, estimator, output-disturbance filter; only ``solve_ocp`` differs):
+"Ours" is the product's default NMPC, ``make_controller("nmpc")`` (``nmpc-adaptive``: the
+EKF that learns the conductance and thermal-mass scales, the prediction model rescaled
+with them), with its configuration; every other row uses that configuration and changes
+one thing. All solve the identical OCP (quasi-static model, 1 s grid, same cost, bounds,
+T_max, estimator, output-disturbance filter; only the solver differs, except the rows that
+name another estimator):
 
-* ours: condensed Gauss-Newton SQP, real-time iteration (one QP per step, DAQP through
-  the ``daqp`` package, workspace kept between steps), with the default config;
-* ours (casadi DAQP): the same with the QP through CasADi's conic interface (rebuilt
-  every step), the previous default;
-* ours (EKF): the same with the EKF estimator;
-* ours-SQP: the same, iterated to convergence (at most 10 iterations);
+* ours: condensed Gauss-Newton SQP, real-time iteration: one compiled call for the QP's
+  data (``CondensedOcp.step_qp``), one BLAS product for its Hessian, one QP through the
+  ``daqp`` package (workspace kept between steps);
+* ours (numpy condensing): the same QPs built by ``CondensedOcp.qp`` (numpy around the
+  compiled pose map) through ``solve_ocp``, the step before the one-call condensing;
+* ours (recording): ours with ``record_prediction=True`` (prediction, predicted
+  temperatures, cost in the ``StepRecord``);
+* ours (casadi DAQP): the QP through CasADi's conic interface (rebuilt every step);
+* ours (paper, open loop) / ours (EKF): the paper's open-loop temperature estimate / the
+  EKF without the thermal-mass scale, instead of the adaptive estimator;
+* ours (SQP): iterated to convergence (at most 10 iterations);
 * ipopt: CasADi + IPOPT on the multiple-shooting NLP (moves and temperatures as
   variables, shooting constraints, exact Hessian), warm-started from the shifted plan;
 * slsqp: scipy SLSQP, single shooting over the moves, finite-difference gradients; so
   slow that it runs only the first ``--slsqp-steps`` steps (its tracking is compared
   with ours over the same steps);
-* with ``--acados``: acados SQP-RTI (``acados_rti.py``: 10 stages, the held tail folded
-  into the terminal cost and constraints), tuned (HPIPM SPEED_ABS, Cython wrapper) and out
-  of the box, in a subprocess of the separate environment that ``acados_env.py`` builds
-  (``.bench-venv/acados``; acados' wheel would replace the project's casadi). If it
-  cannot be built, the reason is printed.
+* with ``--acados``: acados SQP-RTI (``acados_rti.AcadosController``: 10 stages, the held
+  tail folded into the terminal cost and constraints) with the same estimator, tuned
+  (HPIPM SPEED_ABS, Cython wrapper) and out of the box, in a worker process of the
+  separate environment that ``acados_env.py`` builds (``.bench-venv/acados``; acados'
+  wheel would replace the project's casadi). If it cannot be built, the reason is
+  printed. Ours runs once more after acados ("again") to bracket the machine's load.
+
+acados is built with the model's nominal thermal constants; the adaptive estimator's
+scales stay within the 1 % that triggers a rescaling here (plant = model), which the
+worker checks, so both solve the same QP every step.
 
 ``--profile`` adds where the time of our step goes (per-step medians of the estimator,
-the condensing, the QP solve and the rest, by timers around each call).
+the one-call condensing and within it the compiled function, the QP solve and the rest,
+by timers around each call).
 
 Usage::
 
     OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 taskset -c 1 python benchmarks/nmpc_speed.py \
-        --acados --profile                   # 60 s loops, horizons 20, 30, 50
+        --horizons 30 --no-ipopt --acados --profile     # the goals' run
     python benchmarks/nmpc_speed.py --horizons 30 --duration 20 --slsqp-steps 10
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -63,6 +80,10 @@ DT = 0.1
 HERE = Path(__file__).resolve().parent
 #: acados variants of ``acados_rti.py`` and their row names
 ACADOS_VARIANTS = {"tuned": "acados RTI tuned", "default": "acados RTI oob"}
+#: issue 12's goals for the default NMPC with its estimator, one core
+GOAL_MEDIAN_MS, GOAL_P99_MS, GOAL_ACADOS_RATIO = 0.15, 1.0, 1.5
+#: the row every ratio and input difference refers to
+OURS = "ours (default)"
 
 
 class IpoptController(NmpcController):
@@ -137,6 +158,15 @@ class SlsqpController(NmpcController):
                            sqp_iterations=int(res.nit), cost=float(res.fun))
 
 
+class NumpyCondensingController(NmpcController):
+    """Same controller; each QP built by ``CondensedOcp.qp`` (numpy around the compiled
+    pose map) and solved by ``NmpcController.solve_ocp``: the step before the one-call
+    condensing (an overridden ``solve_ocp`` takes that path)."""
+
+    def solve_ocp(self, T, U, ref, u_prev, bias, start) -> OcpSolution:  # noqa: D102
+        return super().solve_ocp(T, U, ref, u_prev, bias, start)
+
+
 def reference(t: float) -> tuple[float, float]:
     """2.5 deg circle, 60 s period."""
     return math.radians(2.5), (2 * math.pi * t / 60.0) % (2 * math.pi)
@@ -165,16 +195,24 @@ def closed_loop(controller: NmpcController, model: WristModel, steps: int) -> di
             "fallbacks": bad}
 
 
+def default_config() -> NmpcConfig:
+    """The configuration of the product's default NMPC (``make_controller("nmpc")``)."""
+    from tcawrist.experiments.scenario import make_controller
+
+    return make_controller("nmpc", params.load("paper"), dt=DT).config
+
+
 def profile(controller: NmpcController, model: WristModel, steps: int) -> dict[str, float]:
     """Median per-step time (µs) of the parts of our step, timers around each call.
 
-    ``estimator``: the temperature update; ``condensing``: ``CondensedOcp.qp`` (the
-    quasi-static map over the horizon and the numpy products); ``pose map``: the compiled
-    map over all stages, inside the condensing; ``qp``: ``DenseQp.solve``; ``other``: the
-    rest of the call (disturbance filter, warm start, the one-stage map, bookkeeping,
-    StepRecord). Each timer adds ~0.2 µs.
+    ``estimator``: the temperature update; ``condensing``: ``CondensedOcp.step_qp`` (the
+    compiled call and the Hessian's product); ``compiled``: the compiled call alone
+    (disturbance filter, free response, pose map at every stage, Jacobian, gradient,
+    bounds), inside the condensing; ``qp``: ``DenseQp.solve``; ``other``: the rest of the
+    call (reference, warm start, scale check, clipping, StepRecord). Each timer adds
+    ~0.2 µs.
     """
-    parts: dict[str, list[float]] = {k: [] for k in ("estimator", "condensing", "pose map",
+    parts: dict[str, list[float]] = {k: [] for k in ("estimator", "condensing", "compiled",
                                                      "qp")}
 
     def timed(obj: object, name: str, key: str) -> None:
@@ -188,13 +226,13 @@ def profile(controller: NmpcController, model: WristModel, steps: int) -> dict[s
         setattr(obj, name, wrapper)
 
     timed(controller.estimator, "update", "estimator")
-    timed(controller.ocp, "qp", "condensing")
-    timed(controller.ocp, "static", "pose map")
+    timed(controller.ocp, "step_qp", "condensing")
+    timed(controller.ocp._step, "evaluate", "compiled")
     timed(controller.qp, "solve", "qp")
     r = closed_loop(controller, model, steps)
     n = len(r["times"])
     per = {k: np.asarray(v) for k, v in parts.items()}
-    if len(per["estimator"]) != n or len(per["condensing"]) != n or len(per["qp"]) != n:
+    if any(len(v) != n for v in per.values()):
         raise RuntimeError("profile: expected one estimator update, condensing and QP per step")
     total = r["times"]
     other = total - per["estimator"] - per["condensing"] - per["qp"]
@@ -204,23 +242,71 @@ def profile(controller: NmpcController, model: WristModel, steps: int) -> dict[s
     return out
 
 
-def run_acados(variant: str, p: int, control_steps: int, duration: float) -> dict:
-    """acados in its own environment; the result of ``acados_rti.py`` (raises on failure)."""
-    from acados_env import env_python
+# ---------------------------------------------------------------------- acados
+def acados_worker(variant: str, config: dict, steps: int, out: Path, build_dir: Path
+                  ) -> None:
+    """Inside the acados environment: acados' closed loop with ``config`` -> ``out``."""
+    import acados_rti  # sets up acados' library path (re-executes this command once)
+
+    cfg = NmpcConfig(**{k: tuple(v) if isinstance(v, list) else v
+                        for k, v in config.items()})
+    model = WristModel(params.load("paper"))
+    t0 = time.perf_counter()
+    ctl = acados_rti.AcadosController(model, cfg, DT, variant, build_dir)
+    build_s = time.perf_counter() - t0
+    scales: list[tuple[float, float]] = []
+    set_scales = ctl.ocp.set_thermal_scales
+
+    def watch(s: float, m: float) -> bool:  # the OCP acados was built with must not move
+        moved = set_scales(s, m)
+        if moved:
+            scales.append((float(s), float(m)))
+        return moved
+    ctl.ocp.set_thermal_scales = watch
+    r = closed_loop(ctl, model, steps)
+    out.write_text(json.dumps({
+        "variant": variant, "wrapper": ctl.wrapper, "build_s": build_s,
+        "hpipm_mode": "SPEED_ABS" if variant == "tuned" else "BALANCE",
+        "rescaled": scales, "times": r["times"].tolist(), "errs": r["errs"].tolist(),
+        "u": r["u"].tolist(), "fallbacks": r["fallbacks"]}))
+
+
+def run_acados(variant: str, cfg: NmpcConfig, steps: int) -> dict:
+    """acados with ``cfg`` in its own environment, in a worker process (raises on failure)."""
+    from acados_env import ENV_DIR, env_python
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp, "acados.json")
-        cmd = [str(env_python()), str(HERE / "acados_rti.py"), "--variant", variant,
-               "--horizon", str(p), "--control-steps", str(control_steps),
-               "--duration", str(duration), "--out", str(out)]
-        proc = subprocess.run(cmd, capture_output=True, text=True)
+        cmd = [str(env_python()), str(Path(__file__).resolve()), "--acados-worker", variant,
+               "--worker-config", json.dumps(dataclasses.asdict(cfg)),
+               "--worker-steps", str(steps), "--worker-out", str(out),
+               "--worker-build-dir", str(ENV_DIR / "build")]
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(HERE.parent / "src"),
+                                                           str(HERE)]))
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
         if proc.returncode != 0 or not out.exists():
             raise RuntimeError(f"acados ({variant}) failed: "
                                + (proc.stdout + proc.stderr)[-1500:])
         res = json.loads(out.read_text())
+    if res["rescaled"]:
+        raise RuntimeError(f"acados ({variant}): the estimator rescaled the prediction model "
+                           f"({res['rescaled'][:3]}), which acados was built without")
     for k in ("times", "errs", "u"):
         res[k] = np.asarray(res[k])
     return res
+
+
+# ---------------------------------------------------------------------- the table
+def stats(times_s: np.ndarray) -> tuple[float, float, float, float]:
+    """Median, p95, p99, max (ms)."""
+    ms = 1e3 * np.asarray(times_s)
+    return (float(np.median(ms)), float(np.percentile(ms, 95)), float(np.percentile(ms, 99)),
+            float(ms.max()))
+
+
+def verdict(met: bool) -> str:
+    """``met`` or ``NOT met``."""
+    return "met" if met else "NOT met"
 
 
 def main() -> None:
@@ -233,7 +319,8 @@ def main() -> None:
     ap.add_argument("--tolerance-deg", type=float, default=0.01,
                     help="allowed difference of tracking RMSE to ours")
     ap.add_argument("--tolerance-w", type=float, default=1e-6,
-                    help="allowed input difference to ours (W) of ours with CasADi's DAQP")
+                    help="allowed input difference to ours (W) of the rows that solve the "
+                         "same QPs exactly")
     ap.add_argument("--tolerance-acados-w", type=float, default=5e-4,
                     help="allowed input difference to ours (W) of acados (HPIPM's tolerance)")
     ap.add_argument("--acados", action="store_true",
@@ -241,13 +328,27 @@ def main() -> None:
     ap.add_argument("--no-ipopt", action="store_true", help="skip IPOPT and SLSQP")
     ap.add_argument("--profile", action="store_true",
                     help="where our step's time goes (default config, each horizon)")
+    ap.add_argument("--acados-worker", choices=tuple(ACADOS_VARIANTS), help=argparse.SUPPRESS)
+    ap.add_argument("--worker-config", help=argparse.SUPPRESS)
+    ap.add_argument("--worker-steps", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--worker-out", type=Path, help=argparse.SUPPRESS)
+    ap.add_argument("--worker-build-dir", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.acados_worker:
+        acados_worker(args.acados_worker, json.loads(args.worker_config), args.worker_steps,
+                      args.worker_out, args.worker_build_dir)
+        return
     model = WristModel(params.load("paper"))
     steps = round(args.duration / DT)
+    base_cfg = default_config()
     print(f"closed loop: 2.5 deg circle, 60 s period, {args.duration:g} s ({steps} steps), "
           f"plant = model = paper; grid 1 s, N = {args.control_steps}; "
           f"one core: OMP/OPENBLAS threads = {os.environ.get('OPENBLAS_NUM_THREADS', '?')}, "
-          f"CPU affinity {sorted(os.sched_getaffinity(0))}")
+          f"CPU affinity {sorted(os.sched_getaffinity(0))}, "
+          f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
+    print(f"ours = the default NMPC, make_controller('nmpc'): estimator "
+          f"{base_cfg.estimator.value}, {base_cfg.sqp_iterations} SQP iteration(s), QP "
+          f"{base_cfg.qp_solver.value}")
     acados_ok = False
     if args.acados:
         sys.path.insert(0, str(HERE))
@@ -266,79 +367,107 @@ def main() -> None:
     rows = []
     ok = True
     profiles = {}
+    goals = {}
     for p in args.horizons:
         N = min(args.control_steps, p)
-        cfg = NmpcConfig(prediction_steps=p, control_steps=N, timeout_s=10.0)
-        sqp = NmpcConfig(prediction_steps=p, control_steps=N, timeout_s=10.0,
-                         sqp_iterations=10, sqp_tolerance=1e-6)
-        cas = NmpcConfig(prediction_steps=p, control_steps=N, timeout_s=10.0,
-                         qp_solver=QpSolver.CASADI_DAQP)
-        ekf = NmpcConfig(prediction_steps=p, control_steps=N, timeout_s=10.0,
-                         estimator="ekf")
-        solvers = [("ours (RTI)", NmpcController(model, cfg), steps),
-                   ("ours (casadi DAQP)", NmpcController(model, cas), steps),
-                   ("ours (RTI, EKF)", NmpcController(model, ekf), steps),
-                   ("ours (SQP)", NmpcController(model, sqp), steps)]
+        cfg = dataclasses.replace(base_cfg, prediction_steps=p, control_steps=N,
+                                  timeout_s=10.0)
+
+        def variant(**kw: object) -> NmpcConfig:
+            return dataclasses.replace(cfg, **kw)  # noqa: B023 -- used in this iteration
+        # (name, controller, steps, same QPs as ours: compare the inputs exactly)
+        solvers = [
+            (OURS, NmpcController(model, cfg), steps, True),
+            ("ours (numpy condensing)", NumpyCondensingController(model, cfg), steps, True),
+            ("ours (recording)", NmpcController(model, cfg, record_prediction=True), steps,
+             True),
+            ("ours (casadi DAQP)", NmpcController(model, variant(
+                qp_solver=QpSolver.CASADI_DAQP)), steps, True),
+            ("ours (paper, open loop)", NmpcController(model, variant(
+                estimator="open_loop")), steps, False),
+            ("ours (EKF)", NmpcController(model, variant(estimator="ekf")), steps, False),
+            ("ours (SQP)", NmpcController(model, variant(sqp_iterations=10,
+                                                         sqp_tolerance=1e-6)), steps, False)]
         if not args.no_ipopt:
-            solvers += [("ipopt (MS)", IpoptController(model, cfg), steps),
-                        ("slsqp (SS, FD)", SlsqpController(model, cfg), args.slsqp_steps)]
+            solvers += [("ipopt (MS)", IpoptController(model, cfg), steps, False),
+                        ("slsqp (SS, FD)", SlsqpController(model, cfg), args.slsqp_steps,
+                         False)]
         res = {}
-        for name, ctl, n in solvers:
-            t0 = time.perf_counter()
+        exact = {name for name, _, _, same in solvers if same}
+        for name, ctl, n, _ in solvers:
             res[name] = closed_loop(ctl, model, n)
-            res[name]["wall"] = time.perf_counter() - t0
             res[name]["n"] = n
         if acados_ok:
-            for variant, name in ACADOS_VARIANTS.items():
+            for variant_name, name in ACADOS_VARIANTS.items():
                 try:
-                    r = run_acados(variant, p, N, args.duration)
+                    r = run_acados(variant_name, cfg, steps)
                 except RuntimeError as exc:
-                    print(f"acados {variant}, p = {p}: {exc}")
+                    print(f"acados {variant_name}, p = {p}: {exc}")
                     continue
                 r["n"] = steps
                 res[f"{name} ({r['wrapper']})"] = r
             # ours once more after acados: the machine's load drifts between the runs
-            res["ours (RTI) again"] = closed_loop(NmpcController(model, cfg), model, steps)
-            res["ours (RTI) again"]["n"] = steps
+            res[f"{OURS} again"] = closed_loop(NmpcController(model, cfg), model, steps)
+            res[f"{OURS} again"]["n"] = steps
+            exact.add(f"{OURS} again")
         if args.profile:
             profiles[p] = profile(NmpcController(model, cfg), model, steps)
-        base = res["ours (RTI)"]
+        base = res[OURS]
+        base_median = stats(base["times"])[0]
         for name, r in res.items():
-            ms = 1e3 * r["times"]
             n = r["n"]
             late = slice(n // 2, None) if n == steps else slice(None)
             rmse = float(np.sqrt(np.mean(r["errs"][late] ** 2)))
             ref_rmse = float(np.sqrt(np.mean(base["errs"][:n][late] ** 2)))
             du = float(np.max(np.abs(r["u"] - base["u"][:n])))
             agree = abs(rmse - ref_rmse) <= args.tolerance_deg
-            if name in ("ours (casadi DAQP)", "ours (RTI) again"):  # same QPs, solved exactly
+            if name in exact:  # the same QPs, solved exactly
                 agree &= du <= args.tolerance_w
             elif name.startswith("acados"):  # the same QPs, interior point to its tolerance
                 agree &= du <= args.tolerance_acados_w
-            ok &= agree or name == "ours (RTI)"
-            rows.append((p, name, n, np.median(ms), np.percentile(ms, 95), np.percentile(ms, 99),
-                         ms.max(), np.median(ms) / np.median(1e3 * base["times"]), du, rmse,
-                         ref_rmse, agree, r["fallbacks"]))
+            ok &= agree or name == OURS
+            st = stats(r["times"])
+            rows.append((p, name, n, *st, st[0] / base_median, du, rmse, ref_rmse, agree,
+                         r["fallbacks"]))
+        tuned = [k for k in res if k.startswith(ACADOS_VARIANTS["tuned"])]
+        oob = [k for k in res if k.startswith(ACADOS_VARIANTS["default"])]
+        goals[p] = (stats(base["times"]), stats(res[tuned[0]]["times"]) if tuned else None,
+                    stats(res[oob[0]]["times"]) if oob else None,
+                    stats(res[f"{OURS} again"]["times"]) if acados_ok else None)
     print()
-    print(f"{'p':>3} {'solver':<27} {'steps':>5} {'median':>8} {'p95':>8} {'p99':>8} "
+    print(f"{'p':>3} {'solver':<28} {'steps':>5} {'median':>8} {'p95':>8} {'p99':>8} "
           f"{'max':>8} {'ratio':>8} {'max du':>8} {'RMSE':>7} {'ours':>7} {'same':>5} "
           f"{'fb':>3}")
-    print(f"{'':>3} {'':<27} {'':>5} {'ms':>8} {'ms':>8} {'ms':>8} {'ms':>8} "
+    print(f"{'':>3} {'':<28} {'':>5} {'ms':>8} {'ms':>8} {'ms':>8} {'ms':>8} "
           f"{'x ours':>8} {'W':>8} {'deg':>7} {'deg':>7}")
     for r in rows:
-        print(f"{r[0]:>3} {r[1]:<27} {r[2]:>5} {r[3]:>8.3f} {r[4]:>8.3f} {r[5]:>8.3f} "
+        print(f"{r[0]:>3} {r[1]:<28} {r[2]:>5} {r[3]:>8.3f} {r[4]:>8.3f} {r[5]:>8.3f} "
               f"{r[6]:>8.3f} {r[7]:>8.2f} {r[8]:>8.1e} {r[9]:>7.3f} {r[10]:>7.3f} "
               f"{str(r[11]):>5} {r[12]:>3}")
     print()
     print("RMSE: top-view tracking error over the second half of the loop (SLSQP: over its "
           f"{args.slsqp_steps} steps, 'ours' over the same steps); max du: largest "
           "difference of the inputs sent from ours (W); same: |RMSE - ours| <= "
-          f"{args.tolerance_deg} deg, and max du <= {args.tolerance_w:g} W (casadi DAQP), "
-          f"<= {args.tolerance_acados_w:g} W (acados); fb: fallbacks; oob: acados out of "
-          "the box.")
+          f"{args.tolerance_deg} deg, and max du <= {args.tolerance_w:g} W (the rows that "
+          f"solve the same QPs exactly), <= {args.tolerance_acados_w:g} W (acados); fb: "
+          "fallbacks; oob: acados out of the box.")
     for p, prof in profiles.items():
-        print(f"profile, ours (RTI), p = {p}: per-step medians in µs: "
+        print(f"profile, {OURS}, p = {p}: per-step medians in µs: "
               + ", ".join(f"{k} {v:.1f}" for k, v in prof.items()))
+    for p, (ours, tuned, oob, again) in goals.items():
+        med, _, p99, _ = ours
+        line = (f"goals, p = {p} ({base_cfg.estimator.value} estimator): median "
+                f"{med:.3f} ms (<= {GOAL_MEDIAN_MS}: {verdict(med <= GOAL_MEDIAN_MS)}), "
+                f"p99 {p99:.3f} ms (<= {GOAL_P99_MS:g}: {verdict(p99 <= GOAL_P99_MS)})")
+        if tuned is not None:
+            ratio = tuned[0] / med
+            line += (f", tuned acados / ours {ratio:.2f}x (>= {GOAL_ACADOS_RATIO}: "
+                     f"{verdict(ratio >= GOAL_ACADOS_RATIO)}; against ours again "
+                     f"{tuned[0] / again[0]:.2f}x)")
+        if oob is not None:
+            line += f", acados out of the box / ours {oob[0] / med:.2f}x"
+        print(line)
+    print(f"load average at the end {os.getloadavg()[0]:.2f}")
     print("all solvers agree" if ok else "SOLVERS DISAGREE")
 
 

@@ -64,7 +64,8 @@ def top_view_error_deg(log: dict) -> np.ndarray:
 @pytest.fixture(scope="module")
 def nominal_circle(model: WristModel) -> dict:
     """2.5 deg circle, 60 s period, plant = model = paper: two periods."""
-    return run(NmpcController(model, CFG, dt=DT), model, circle(2.5, 60.0), 120.0)
+    return run(NmpcController(model, CFG, dt=DT, record_prediction=True), model,
+               circle(2.5, 60.0), 120.0)
 
 
 def test_protocol_and_preview_times(model: WristModel) -> None:
@@ -186,7 +187,7 @@ def test_theta_zero_is_regular(model: WristModel) -> None:
 
 def test_hold_reference_without_preview(model: WristModel) -> None:
     """A constant target with no preview: the pose settles on it (step response)."""
-    c = NmpcController(model, CFG)
+    c = NmpcController(model, CFG, record_prediction=True)
     plant = SimulatedPlant(model, dt=DT, method="rk4")
     meas = plant.reset()
     target = (math.radians(3.0), math.radians(200.0))

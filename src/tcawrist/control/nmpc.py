@@ -38,7 +38,7 @@ from tcawrist.control.estimators import (
     top_view,
 )
 from tcawrist.control.nmpc_config import AngleUnit, EstimatorKind, NmpcConfig, QpSolver
-from tcawrist.control.nmpc_ocp import CondensedOcp
+from tcawrist.control.nmpc_ocp import CondensedOcp, StepQp
 from tcawrist.control.nmpc_qp import DenseQp, QpError
 from tcawrist.interfaces import PlantSpec
 from tcawrist.model.wrist import WristModel
@@ -107,6 +107,11 @@ class NmpcController:
     failure
         Test hook: called with ``t`` before each solve; returning True makes that solve
         fail as a QP solver failure would.
+    record_prediction
+        Fill ``StepRecord.prediction`` and ``extra["predicted_temperatures_C"]``,
+        ``extra["cost"]``, ``extra["qp_iterations"]`` (off by default: nothing in the loop
+        reads them, and they cost about a fifth of a step). ``extra["temperatures_C"]``,
+        ``extra["bias_rad"]`` and, after a failure, ``extra["error"]`` are always there.
 
     Attributes
     ----------
@@ -117,7 +122,8 @@ class NmpcController:
 
     def __init__(self, model: WristModel, config: NmpcConfig | None = None, dt: float = 0.1,
                  *, estimator: TemperatureEstimator | None = None,
-                 failure: Callable[[float], bool] | None = None) -> None:
+                 failure: Callable[[float], bool] | None = None,
+                 record_prediction: bool = False) -> None:
         if not dt > 0:
             raise ValueError(f"NmpcController: dt must be > 0 s, got {dt}")
         self.model = model
@@ -129,6 +135,14 @@ class NmpcController:
         self.preview_times = self.config.step_s * np.arange(1, p + 1)
         self.estimator = estimator or make_estimator(model, self.config, self.dt)
         self.failure = failure
+        self.record_prediction = bool(record_prediction)
+        #: gain of the output disturbance's low-pass filter per call (0: off)
+        self._alpha = (self.dt / (self.config.output_bias_time_s + self.dt)
+                       if self.config.output_bias_time_s > 0 else 0.0)
+        self._no_offset = np.zeros(2)
+        self._h_steps = [self.config.step_s * j for j in range(self.ocp.N)]
+        self._shift_rows: dict[tuple[int, ...], np.ndarray] = {}
+        self._no_prediction = np.empty((0, 2))
         self.max_power = np.full(3, float(self.ocp.max_power))
         self._lbx = np.zeros(3 * N)
         self._ubx = np.tile(self.max_power, N)
@@ -199,23 +213,36 @@ class NmpcController:
         """
         if self._plan is None:
             return None
-        h, N = self.config.step_s, self.ocp.N
+        h, last = self.config.step_s, self.ocp.N - 1
         elapsed = t - self._plan_t
         if elapsed < -1e-9 or elapsed >= self.config.horizon_s:
             return None
-        idx = np.floor((elapsed + h * np.arange(N)) / h + 1e-9).astype(int)
-        return self._plan[np.minimum(idx, N - 1)]
+        # stage j of the new horizon starts inside move floor((elapsed + h j) / h) of the
+        # plan (scalar arithmetic: the same numbers as the array expression, ~3x faster)
+        idx = tuple(min(math.floor((elapsed + hj) / h + 1e-9), last) for hj in self._h_steps)
+        rows = self._shift_rows.get(idx)
+        if rows is None:
+            rows = self._shift_rows[idx] = np.array(idx)
+        return self._plan[rows]
 
     # ------------------------------------------------------------------ reference
+    def _preview(self, reference: Reference) -> np.ndarray | tuple[float, float]:
+        """The reference ``(theta, phi)`` at stages 1..p (p x 2, rad), or the one pose
+        held over the horizon when there is no preview."""
+        if reference.preview is None:
+            return float(reference.theta), float(reference.phi)
+        pv = np.asarray(reference.preview, dtype=float)
+        if pv.shape != (self.ocp.p, 2):
+            raise ValueError(f"NmpcController: Reference.preview must have shape "
+                             f"({self.ocp.p}, 2) (rows at controller.preview_times), got "
+                             f"{pv.shape}")
+        return pv
+
     def _reference(self, reference: Reference) -> np.ndarray:
         """Reference top view at stages 1..p (p x 2, rad)."""
-        p = self.ocp.p
-        if reference.preview is None:
-            return np.tile(top_view(reference.theta, reference.phi), (p, 1))
-        pv = np.asarray(reference.preview, dtype=float)
-        if pv.shape != (p, 2):
-            raise ValueError(f"NmpcController: Reference.preview must have shape ({p}, 2) "
-                             f"(rows at controller.preview_times), got {pv.shape}")
+        pv = self._preview(reference)
+        if isinstance(pv, tuple):
+            return np.tile(top_view(*pv), (self.ocp.p, 1))
         return np.column_stack([pv[:, 0] * np.cos(pv[:, 1]), pv[:, 0] * np.sin(pv[:, 1])])
 
     # ------------------------------------------------------------------ the solver
@@ -249,55 +276,71 @@ class NmpcController:
         """Powers (W) for the period starting at ``t`` (see the module docstring)."""
         start = time.perf_counter()
         cfg = self.config
-        ref = self._reference(reference)
+        fast = type(self).solve_ocp is NmpcController.solve_ocp
+        if fast:
+            preview = self._preview(reference)
+        else:
+            ref = self._reference(reference)
         T = self.estimator.update(self._u_sent, measurement)
         if cfg.estimator is EstimatorKind.ADAPTIVE and self.ocp.set_thermal_scales(
                 self.estimator.conductance_scale, self.estimator.thermal_mass_scale):
             self.qp.set_constant(self.ocp.G, self._lbx, self._ubx)
-        th_m, ph_m = float(measurement[0]), float(measurement[1])
-        z_meas = np.array([th_m * math.cos(ph_m), th_m * math.sin(ph_m)])
-        z_model = self.ocp.top_view_of(T)
         offset = getattr(self.estimator, "output_offset", None)
-        offset = np.zeros(2) if offset is None else np.asarray(offset, float)
-        if cfg.output_bias_time_s > 0:
-            alpha = self.dt / (cfg.output_bias_time_s + self.dt)
-            self._residual += alpha * (z_meas - z_model - offset - self._residual)
-        self._bias = offset + self._residual
+        offset = self._no_offset if offset is None else np.asarray(offset, float)
         u_prev = np.zeros(3) if self._u_sent is None else self._u_sent
         warm = self.shifted_plan(t)
-        U = np.tile(u_prev, (self.ocp.N, 1)) if warm is None else warm.copy()
-        extra: dict = {"temperatures_C": T.copy(), "bias_rad": self._bias.copy()}
+        U = np.tile(u_prev, (self.ocp.N, 1)) if warm is None else warm
+        if fast:  # the disturbance filter and the first QP in one compiled call
+            data = self.ocp.step_qp(T, U, preview, measurement, offset, self._residual,
+                                    self._alpha, u_prev)
+            self._residual = data.residual.copy()
+            self._bias = data.bias.copy()
+        else:
+            th_m, ph_m = float(measurement[0]), float(measurement[1])
+            z_meas = np.array([th_m * math.cos(ph_m), th_m * math.sin(ph_m)])
+            z_model = self.ocp.top_view_of(T)
+            if self._alpha > 0:
+                self._residual = self._residual + self._alpha * (
+                    z_meas - z_model - offset - self._residual)
+            self._bias = offset + self._residual
+        extra: dict = {"temperatures_C": T.copy(), "bias_rad": self._bias}
+        record = self.record_prediction
+        pred_z = None
         try:
             if self.failure is not None and self.failure(t):
                 raise QpError("injected failure")
-            sol = self.solve_ocp(T, U, ref, u_prev, self._bias, start)
+            if fast:
+                sol = self._solve_step(data, U, u_prev, start, record)
+            else:
+                sol = self.solve_ocp(T, U.copy(), ref, u_prev, self._bias, start)
             if self.realtime and time.perf_counter() - start > cfg.timeout_s:
                 raise SolveTimeoutError(f"solve exceeded timeout_s = {cfg.timeout_s:g} s")
-            U = np.clip(sol.moves, 0.0, self.max_power)
+            U = np.minimum(np.maximum(sol.moves, 0.0), self.max_power)  # = np.clip, faster
             status = Status.OK
             self._plan, self._plan_t = U, t
             u = U[0].copy()
-            pred_z = sol.top_view
             iterations = sol.sqp_iterations
-            extra["qp_iterations"] = sol.iterations
-            extra["predicted_temperatures_C"] = self.ocp.temperatures(T, U)
-            extra["cost"] = sol.cost
+            if record:
+                pred_z = sol.top_view
+                extra["qp_iterations"] = sol.iterations
+                extra["predicted_temperatures_C"] = self.ocp.temperatures(T, U)
+                extra["cost"] = sol.cost
         except Exception as exc:  # noqa: BLE001 -- a controller must never crash the loop
             extra["error"] = f"{type(exc).__name__}: {exc}"
             shifted = self.shifted_plan(t)
             if shifted is None:
                 status, u = Status.FALLBACK_ZERO, np.zeros(3)
-                pred_z = None
             else:
                 status, u = Status.FALLBACK_SHIFTED, shifted[0].copy()
-                Tp = self.ocp.temperatures(T, shifted)
-                pred_z = self.ocp.static(Tp)[0] + self._bias
-                extra["predicted_temperatures_C"] = Tp
-        if not np.all(np.isfinite(u)):
+                if record:
+                    Tp = self.ocp.temperatures(T, shifted)
+                    pred_z = self.ocp.static(Tp)[0] + self._bias
+                    extra["predicted_temperatures_C"] = Tp
+        if not all(map(math.isfinite, u.tolist())):
             status, u = Status.FALLBACK_ZERO, np.zeros(3)
         if status is not Status.OK:
             iterations = 0
-        u = np.clip(u, 0.0, self.max_power)
+            u = np.clip(u, 0.0, self.max_power)
         self._u_sent = u
         prediction = None
         if pred_z is not None:
@@ -306,3 +349,29 @@ class NmpcController:
                                                  2 * math.pi)])
         return StepRecord(u=u, status=status, solve_time_s=time.perf_counter() - start,
                           iterations=iterations, prediction=prediction, extra=extra)
+
+    def _solve_step(self, data: StepQp, U: np.ndarray, u_prev: np.ndarray, start: float,
+                    record: bool) -> OcpSolution:
+        """:meth:`solve_ocp` on the QP data of :meth:`CondensedOcp.step_qp` (the same
+        iterations, stopping rule and result; the prediction and cost only if ``record``)."""
+        cfg = self.config
+        qp_iterations = 0
+        x = np.ravel(U)
+        for sqp in range(1, cfg.sqp_iterations + 1):  # noqa: B007
+            if sqp > 1:
+                data = self.ocp.relinearise(x)
+            res = self.qp.solve(data.H, data.g, None, data.ub_a, None, None, x)
+            qp_iterations += max(res.iterations, 0)
+            x_lin, x = x, res.x
+            if (sqp == cfg.sqp_iterations
+                    or float(np.max(np.abs(x - x_lin))) < cfg.sqp_tolerance
+                    or (self.realtime and time.perf_counter() - start > cfg.timeout_s)):
+                break
+        top_view, cost = self._no_prediction, math.nan
+        if record:
+            # linearised prediction: z + (J / w) step, as solve_ocp's
+            dz = (data.J @ (x - x_lin)) / self.ocp._w_rows
+            top_view = data.top_view + dz.reshape(self.ocp.p, 2)
+            cost = self.ocp.cost_of(data.error, x_lin, u_prev)
+        return OcpSolution(moves=x.reshape(self.ocp.N, 3), top_view=top_view,
+                           iterations=qp_iterations, sqp_iterations=sqp, cost=cost)

@@ -19,12 +19,22 @@ with
 
 Where even zero power cannot keep a temperature below ``T_max`` (an estimate above it),
 the bound becomes the zero-power response, so that the QP is always feasible.
+
+Per control step the controller needs the QP of the current linearisation point. The
+reference implementation is :meth:`CondensedOcp.qp` (numpy around the compiled pose
+map); :meth:`CondensedOcp.step_qp` computes the same numbers in one compiled CasADi call
+(:func:`step_function`: the output-disturbance filter, the free response, the predicted
+temperatures, the pose map at every stage, the reference top view, the weighted Jacobian,
+the gradient and the temperature bounds) followed by one BLAS product for the Hessian.
+Both agree to rounding (tests/control/test_nmpc_step.py); the speed is in docs/nmpc.md.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cache
 
+import casadi as ca
 import numpy as np
 
 from tcawrist.control.nmpc_config import NmpcConfig
@@ -33,11 +43,13 @@ from tcawrist.control.nmpc_model import (
     ThermalStep,
     check_model,
     static_function,
+    static_symbolic,
 )
+from tcawrist.model.compiled import compile_functions
 from tcawrist.model.wrist import WristModel
 
 __all__ = [
-    "condense", "CondensedOcp", "QpData"]
+    "condense", "CondensedOcp", "QpData", "StepQp", "step_function", "stage_gains"]
 
 
 @dataclass
@@ -100,6 +112,126 @@ def condense(thermal: ThermalStep, p: int, N: int) -> tuple[np.ndarray, np.ndarr
     return E, G, powers[1:]
 
 
+#: inputs of :func:`step_function`, in this order
+STEP_INPUTS = ("T0", "U", "preview", "y", "offset", "residual", "u_prev", "G", "Gd",
+               "decay", "consts", "w", "r", "p")
+#: outputs of :func:`step_function`, in this order
+STEP_OUTPUTS = ("J", "g", "ub", "bias", "residual_next", "top_view", "error")
+
+
+@cache
+def step_function(p: int, N: int) -> ca.Function:
+    """One control step's QP data in one compiled call (``p`` stages, ``N`` moves).
+
+    Inputs (:data:`STEP_INPUTS`): temperatures now ``T0`` (3, °C); the linearisation
+    point ``U`` (3 x N, column ``j`` = move ``j``, W); the reference ``preview`` (2 x p,
+    rows ``theta``, ``phi`` in rad); the measured pose ``y = (theta, phi)``; the
+    estimator's top-view ``offset`` and the filtered ``residual`` (2, rad); the last
+    input sent ``u_prev`` (3, W); the prediction matrices ``G`` (3p x 3N), ``Gd`` (2p x
+    3N: ``G[3k+i, 3j+i]`` in rows ``2k`` and ``2k+1``, :func:`stage_gains`) and ``decay``
+    (3 x p, ``a^k``); ``consts = (T_amb, T_max, alpha)`` (alpha: the disturbance
+    filter's gain per call, 0 = off); the weights ``w`` (``sqrt(Q)`` in the angle unit)
+    and ``r`` (``R``); the model's parameter vector ``p``.
+
+    Outputs (:data:`STEP_OUTPUTS`), the quantities of :meth:`CondensedOcp.qp`: the
+    weighted Jacobian ``J`` (2p x 3N) whose ``2 J'J`` is the tracking part of the
+    Hessian; the gradient ``g`` (3N); the temperature rows' bounds ``ub`` (3 x p:
+    ``max(T_max - T_free, 0)``); the disturbance ``bias = offset + residual`` with the
+    filtered residual ``residual + alpha (z_meas - z(T0) - offset - residual)``; the
+    predicted ``top_view`` (2 x p, bias included); the weighted tracking ``error`` (2p)
+    (``J`` is ``w d top_view / dU``).
+
+    Compiled once per ``(p, N)`` and cached (:func:`tcawrist.model.compiled
+    .compile_functions`); every model quantity is an input, so that one library serves
+    every parameter set and the adaptive estimator's rescaled ``G``.
+    """
+    f1 = static_symbolic()
+    fp = f1.map(p, [False, True], [False, False, False], {})
+    T0 = ca.MX.sym("T0", 3)
+    U = ca.MX.sym("U", 3, N)
+    pv = ca.MX.sym("preview", 2, p)
+    y = ca.MX.sym("y", 2)
+    off = ca.MX.sym("offset", 2)
+    res = ca.MX.sym("residual", 2)
+    up = ca.MX.sym("u_prev", 3)
+    G = ca.MX.sym("G", 3 * p, 3 * N)
+    Gd = ca.MX.sym("Gd", 2 * p, 3 * N)
+    decay = ca.MX.sym("decay", 3, p)
+    c = ca.MX.sym("consts", 3)
+    w = ca.MX.sym("w", 2)
+    r = ca.MX.sym("r", 3)
+    par = ca.MX.sym("p", f1.size1_in(1))
+    ta, t_max, alpha = c[0], c[1], c[2]
+    # output disturbance: measured minus modelled top view now, low-pass filtered
+    z0 = f1(T0, par)[1]
+    z_meas = ca.vertcat(y[0] * ca.cos(y[1]), y[0] * ca.sin(y[1]))
+    res_new = ca.if_else(alpha > 0, res + alpha * (z_meas - z0 - off - res), res)
+    bias = off + res_new
+    # condensed prediction: free response plus the moves' part
+    t_free = ta + decay * ca.repmat(T0 - ta, 1, p)
+    T = t_free + ca.reshape(ca.mtimes(G, ca.vec(U)), 3, p)
+    _, z, dz = fp(T, par)
+    zb = z + ca.repmat(bias, 1, p)
+    ref = ca.vertcat(pv[0, :] * ca.cos(pv[1, :]), pv[0, :] * ca.sin(pv[1, :]))
+    e = ca.vec(ca.repmat(w, 1, p) * (zb - ref))
+    # d z_k / d u_j = (d z_k / d T_k) G_kj with G_kj diagonal (a TCA's temperature
+    # depends on its own moves only): row (k, r), column (j, i) is dz[r, 3k+i] G[3k+i, 3j+i]
+    blocks = ca.reshape(dz, 6, p)  # column k: stage k's 2x3 Jacobian, column-major
+    per_channel = ca.horzcat(*[ca.vec(blocks[2 * i:2 * i + 2, :]) for i in range(3)])
+    J = ca.repmat(ca.repmat(w, p, 3) * per_channel, 1, N) * Gd  # w_r dz[r, 3k+i] G_kj
+    r0 = e - ca.mtimes(J, ca.vec(U))
+    g = 2 * ca.mtimes(r0.T, J).T - ca.vertcat(2 * (r * up), ca.MX.zeros(3 * N - 3))
+    ub = ca.fmax(t_max - t_free, 0)
+    f = ca.Function(f"nmpc_step_p{p}_n{N}",
+                    [T0, U, pv, y, off, res, up, G, Gd, decay, c, w, r, par],
+                    [J, g, ub, bias, res_new, zb, e], list(STEP_INPUTS),
+                    list(STEP_OUTPUTS))
+    return compile_functions(f"tcawrist_{f.name()}", [f], flags=("-O2",))[f.name()]
+
+
+def stage_gains(G: np.ndarray, p: int, N: int) -> np.ndarray:
+    """``G[3k+i, 3j+i]`` (the gain of move ``j`` of TCA ``i`` on its temperature at stage
+    ``k+1``) in rows ``2k`` and ``2k+1`` and column ``3j+i``: (2p x 3N), the factor of
+    the pose Jacobian in :func:`step_function`."""
+    diag = np.einsum("kiji->kji", np.asarray(G, float).reshape(p, 3, N, 3))  # (p, N, 3)
+    return np.broadcast_to(diag[:, None], (p, 2, N, 3)).reshape(2 * p, 3 * N).copy()
+
+
+@dataclass(slots=True)
+class StepQp:
+    """One step's QP from :meth:`CondensedOcp.step_qp`.
+
+    Every array is a view of a buffer that the next call overwrites: copy what you keep.
+
+    Attributes
+    ----------
+    H, g
+        Hessian (3N x 3N) and gradient (3N) of the QP in the moves.
+    ub_a
+        Bounds of the temperature rows ``G U <= ub_a`` (3p).
+    bias
+        Output disturbance used (2, rad): the estimator's offset plus ``residual``.
+    residual
+        The disturbance filter's new state (2, rad).
+    top_view
+        Predicted top view at the linearisation point (p x 2, rad), bias included.
+    J
+        Weighted Jacobian ``w d top_view / d U`` (2p x 3N; ``w`` per row, ``w_x, w_y``
+        alternating), so that ``H = 2 J'J + const``.
+    error
+        Weighted tracking error ``w (top_view - r)`` (2p).
+    """
+
+    H: np.ndarray
+    g: np.ndarray
+    ub_a: np.ndarray
+    bias: np.ndarray
+    residual: np.ndarray
+    top_view: np.ndarray
+    J: np.ndarray
+    error: np.ndarray
+
+
 class CondensedOcp:
     """The condensed OCP of one model and configuration (matrices built once).
 
@@ -138,6 +270,7 @@ class CondensedOcp:
         self._static = BufferedFunction(static_function(p))
         self._static1 = BufferedFunction(static_function(1))
         self._p_vec = np.asarray(model.p, float)
+        self._init_step()
 
     def _condense(self, thermal: ThermalStep) -> None:
         """Build the input-to-temperature matrices of a thermal step."""
@@ -196,6 +329,101 @@ class CondensedOcp:
         idx = np.minimum(np.arange(self.p), self.N - 1)
         return U[idx]
 
+    # ------------------------------------------------------------------ one step
+    def _init_step(self) -> None:
+        """Buffers of :func:`step_function` (constant inputs set once)."""
+        p, N = self.p, self.N
+        k = self._step = BufferedFunction(step_function(p, N))
+        i = {name: n for n, name in enumerate(STEP_INPUTS)}
+        o = {name: n for n, name in enumerate(STEP_OUTPUTS)}
+        flat = [a.reshape(-1, order="F") for a in k.inputs]  # views, (p, m) C-order rows
+        self._in_T0, self._in_U, self._in_y = flat[i["T0"]], flat[i["U"]], flat[i["y"]]
+        self._in_pv = flat[i["preview"]].reshape(p, 2)
+        self._in_off, self._in_res = flat[i["offset"]], flat[i["residual"]]
+        self._in_up, self._consts = flat[i["u_prev"]], flat[i["consts"]]
+        self._in_G, self._in_Gd = k.inputs[i["G"]], k.inputs[i["Gd"]]
+        self._in_decay = k.inputs[i["decay"]]
+        flat[i["w"]][:] = self.w
+        flat[i["r"]][:] = np.asarray(self.config.r_weight, float)
+        flat[i["p"]][:] = self._p_vec
+        out = k.outputs
+        self._step_result = StepQp(
+            H=np.zeros((3 * N, 3 * N)), g=out[o["g"]].reshape(-1, order="F"),
+            ub_a=out[o["ub"]].reshape(-1, order="F"),
+            bias=out[o["bias"]].reshape(-1, order="F"),
+            residual=out[o["residual_next"]].reshape(-1, order="F"),
+            top_view=out[o["top_view"]].reshape(-1, order="F").reshape(p, 2),
+            J=out[o["J"]], error=out[o["error"]].reshape(-1, order="F"))
+        self._step_G: np.ndarray | None = None  # the G whose data the buffers hold
+
+    def step_qp(self, T0: np.ndarray, U: np.ndarray, preview: np.ndarray | tuple[float, float],
+                measurement: tuple[float, float], offset: np.ndarray, residual: np.ndarray,
+                alpha: float, u_prev: np.ndarray) -> StepQp:
+        """The QP of :meth:`qp` and the output disturbance, in one compiled call.
+
+        Parameters
+        ----------
+        T0
+            Temperatures now (°C).
+        U
+            Linearisation point: moves (N x 3, W).
+        preview
+            Reference ``(theta, phi)`` at stages 1..p (p x 2, rad), or one pair held.
+        measurement
+            Measured ``(theta, phi)`` now (rad).
+        offset
+            The estimator's top-view offset (2, rad; zeros without one).
+        residual
+            The disturbance filter's state (2, rad) before this step.
+        alpha
+            The filter's gain ``dt / (tau + dt)``; 0 keeps ``residual``.
+        u_prev
+            Last input sent (W).
+
+        Returns
+        -------
+        StepQp
+            ``H``, ``g``, ``ub_a`` as :meth:`qp` returns them at ``bias =
+            offset + new residual`` (to rounding), the new residual, and the prediction;
+            views of buffers reused by the next call.
+        """
+        if self._step_G is not self.G:  # built once, again after set_thermal_scales
+            self._in_G[...] = self.G
+            self._in_Gd[...] = stage_gains(self.G, self.p, self.N)
+            self._in_decay[...] = self.decay.T
+            self._consts[0] = self.thermal.ambient
+            self._step_G = self.G
+        self._consts[1] = self.max_temperature
+        self._consts[2] = alpha
+        self._in_T0[:] = T0
+        self._in_pv[...] = preview
+        self._in_y[0] = measurement[0]
+        self._in_y[1] = measurement[1]
+        self._in_off[:] = offset
+        self._in_res[:] = residual
+        self._in_up[:] = u_prev
+        return self.relinearise(U)
+
+    def relinearise(self, U: np.ndarray) -> StepQp:
+        """:meth:`step_qp` again with the same inputs at the moves ``U`` (N x 3): the next
+        SQP iteration."""
+        self._in_U[:] = np.ravel(U)
+        self._step.evaluate()
+        out = self._step_result
+        J, H = out.J, out.H
+        np.matmul(J.T, J, out=H)
+        H *= 2.0
+        H += self.H_rs
+        return out
+
+    def cost_of(self, error: np.ndarray, U: np.ndarray, u_prev: np.ndarray) -> float:
+        """Cost of the weighted tracking ``error`` (2p) and the moves ``U`` (N x 3)."""
+        Uf = np.ravel(U)
+        dprev = np.zeros(3 * self.N)
+        dprev[:3] = u_prev
+        du = self.D @ Uf - dprev
+        return float(error @ error + du @ (self.Rb * du) + Uf @ (self.Sb_moves * Uf))
+
     # ------------------------------------------------------------------ the QP
     def qp(self, T0: np.ndarray, U: np.ndarray, ref: np.ndarray, u_prev: np.ndarray,
            bias: np.ndarray) -> QpData:
@@ -227,8 +455,7 @@ class CondensedOcp:
         dprev = np.zeros(3 * self.N)
         dprev[:3] = u_prev
         g = 2 * (J.T @ r0) - 2 * self.D.T @ (self.Rb * dprev)
-        du = self.D @ Uf - dprev
-        cost = float(e.ravel() @ e.ravel() + du @ (self.Rb * du) + Uf @ (self.Sb_moves * Uf))
+        cost = self.cost_of(e.ravel(), Uf, u_prev)
         ub = np.maximum(self.max_temperature - T_free, 0.0).ravel()
         return QpData(H=H, g=g, A=self.G, ub_a=ub, temperatures=T, top_view=z, cost=cost,
                       jacobian=Jz)
@@ -239,7 +466,4 @@ class CondensedOcp:
         Uf = np.ravel(U)
         z, _ = self.static(self.temperatures(T0, U))
         e = self.w * (z + bias - ref)
-        dprev = np.zeros(3 * self.N)
-        dprev[:3] = u_prev
-        du = self.D @ Uf - dprev
-        return float(e.ravel() @ e.ravel() + du @ (self.Rb * du) + Uf @ (self.Sb_moves * Uf))
+        return self.cost_of(e.ravel(), Uf, u_prev)
