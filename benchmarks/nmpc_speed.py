@@ -21,6 +21,9 @@ name another estimator):
   compiled pose map) through ``solve_ocp``, the step before the one-call condensing;
 * ours (recording): ours with ``record_prediction=True`` (prediction, predicted
   temperatures, cost in the ``StepRecord``);
+* ours (compiled EKF, proposal): ours with the estimator's update as one compiled CasADi
+  call (:class:`CompiledEkfUpdate`, defined here: a measured proposal for
+  ``tcawrist.control.estimators``, not the product);
 * ours (casadi DAQP): the QP through CasADi's conic interface (rebuilt every step);
 * ours (paper, open loop) / ours (EKF): the paper's open-loop temperature estimate / the
   EKF without the thermal-mass scale, instead of the adaptive estimator;
@@ -48,7 +51,7 @@ by timers around each call).
 Usage::
 
     OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 taskset -c 1 python benchmarks/nmpc_speed.py \
-        --horizons 30 --no-ipopt --acados --profile     # the goals' run
+        --horizons 30 --no-ipopt --acados --profile --rounds 3    # the goals' run
     python benchmarks/nmpc_speed.py --horizons 30 --duration 20 --slsqp-steps 10
 """
 
@@ -84,6 +87,8 @@ ACADOS_VARIANTS = {"tuned": "acados RTI tuned", "default": "acados RTI oob"}
 GOAL_MEDIAN_MS, GOAL_P99_MS, GOAL_ACADOS_RATIO = 0.15, 1.0, 1.5
 #: the row every ratio and input difference refers to
 OURS = "ours (default)"
+#: the row of the estimator update compiled (a proposal for estimators.py)
+PROPOSAL = "ours (compiled EKF, proposal)"
 
 
 class IpoptController(NmpcController):
@@ -167,22 +172,118 @@ class NumpyCondensingController(NmpcController):
         return super().solve_ocp(T, U, ref, u_prev, bias, start)
 
 
+class CompiledEkfUpdate:
+    """A proposal measured here, not the product: ``ThermalEkf.update`` as one compiled
+    CasADi call (predict with ``ThermalStep.step_scaled``'s law and its derivatives, the
+    static top view and its Jacobian, the 2x2 innovation inverse, the Joseph update, the
+    clamps), the same arithmetic in the same order as the numpy code of
+    ``tcawrist.control.estimators``. Bound to one estimator (it reads its noise matrices
+    and state layout) in place of its ``update``; ``max du`` of its row shows that it
+    reproduces the product's estimates.
+    """
+
+    def __init__(self, est: object) -> None:
+        from tcawrist.model.compiled import BufferedFunction, compile_functions
+
+        th = est.thermal
+        n, i_s, i_m, i_b = est._n, est._is, est._im, est._ib
+        x, P = ca.SX.sym("x", n), ca.SX.sym("P", n, n)
+        u, has_u, yv = ca.SX.sym("u", 3), ca.SX.sym("has_u"), ca.SX.sym("y", 2)
+        par = ca.SX.sym("p", static_symbolic().size1_in(1))
+        lam0, cth0, ta, h = ca.DM(th.lam), ca.DM(th.c_th), th.ambient, th.h
+        s = x[i_s] if i_s is not None else 1.0
+        m = x[i_m] if i_m is not None else 1.0
+        lam, cth = s * lam0, m * cth0
+        a = ca.exp(-h * lam / cth)
+        dT = x[:3] - ta
+        ss = u / lam
+        nxt = ta + a * (dT - ss) + ss
+        d_s = (-(h * lam0 / cth) * a) * (dT - ss) - (1.0 - a) * ss / s
+        d_m = ((h * lam / (cth * m)) * a) * (dT - ss)
+        F = ca.SX.eye(n)
+        rate = -est.dt * np.asarray(th.lam) / np.asarray(th.c_th)
+        for i in range(3):
+            F[i, i] = ca.exp(rate[i] * (s / m))
+            if i_s is not None:
+                F[i, i_s] = d_s[i]
+            if i_m is not None:
+                F[i, i_m] = d_m[i]
+        xp = ca.vertcat(nxt, x[3:])
+        Pp = F @ P @ F.T + ca.DM(est._Q)
+        x1 = ca.if_else(has_u > 0, xp, x)
+        P1 = ca.if_else(has_u > 0, Pp, P)
+        _, z, Cz = static_symbolic()(x1[:3], par)
+        C = ca.horzcat(Cz, ca.SX.zeros(2, n - 3))
+        if i_b is not None:
+            C[:, i_b:i_b + 2] = ca.SX.eye(2)
+            z = z + x1[i_b:i_b + 2]
+        R = ca.DM(est._R)
+        y = ca.vertcat(yv[0] * ca.cos(yv[1]), yv[0] * ca.sin(yv[1]))
+        CP = C @ P1
+        S = CP @ C.T + R
+        det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+        S_inv = ca.vertcat(ca.horzcat(S[1, 1], -S[0, 1]), ca.horzcat(-S[1, 0], S[0, 0])) / det
+        K = (S_inv @ CP).T
+        innov = y - z
+        x2 = x1 + K @ innov
+        IKC = ca.SX.eye(n) - K @ C
+        P2 = IKC @ P1 @ IKC.T + K @ R @ K.T
+        x3 = ca.vertcat(ca.fmax(x2[:3], ta), x2[3:])
+        for i in (i_s, i_m):
+            if i is not None:
+                x3[i] = ca.fmin(ca.fmax(x3[i], 0.2), 5.0)
+        f = ca.Function(f"bench_ekf_update{n}", [x, P, u, has_u, yv, par], [x3, P2, innov])
+        self._f = BufferedFunction(compile_functions(f"tcawrist_{f.name()}", [f])[f.name()])
+        self._f.inputs[5][:, 0] = np.asarray(est._static.model.p, float)
+        self.est = est
+
+    def __call__(self, u_sent: np.ndarray | None, measurement: tuple[float, float]
+                 ) -> np.ndarray:
+        """``ThermalEkf.update``, compiled."""
+        f, est = self._f, self.est
+        ins = f.inputs
+        ins[0][:, 0] = est._x
+        ins[1][...] = est.covariance
+        if u_sent is None:
+            ins[3][0, 0] = 0.0
+        else:
+            ins[3][0, 0] = 1.0
+            ins[2][:, 0] = u_sent
+        ins[4][0, 0], ins[4][1, 0] = measurement[0], measurement[1]
+        f.evaluate()
+        est._x = f.outputs[0][:, 0].copy()
+        est.covariance = f.outputs[1].copy()
+        est.innovation = f.outputs[2][:, 0].copy()
+        return est._x[:3].copy()
+
+
+def with_compiled_ekf(ctl: NmpcController) -> NmpcController:
+    """``ctl`` with its estimator's update compiled (:class:`CompiledEkfUpdate`)."""
+    ctl.estimator.update = CompiledEkfUpdate(ctl.estimator)
+    return ctl
+
+
 def reference(t: float) -> tuple[float, float]:
     """2.5 deg circle, 60 s period."""
     return math.radians(2.5), (2 * math.pi * t / 60.0) % (2 * math.pi)
 
 
 def closed_loop(controller: NmpcController, model: WristModel, steps: int) -> dict:
-    """Run ``steps`` periods; return solve times (s), top-view errors (deg), inputs (W),
-    fallbacks."""
+    """Run ``steps`` periods; return solve times (s: ``StepRecord.solve_time_s``, wall
+    clock), the CPU time of each call (s: ``time.thread_time``, which leaves out the time
+    the thread was not running, i.e. preemption by other processes), top-view errors (deg),
+    inputs (W), fallbacks."""
     plant = SimulatedPlant(model, dt=DT, method="rk4")
     meas = plant.reset()
     controller.reset()
-    times, errs, us, bad = [], [], [], 0
+    times, cpu, errs, us, bad = [], [], [], [], 0
     for i in range(steps):
         t = i * DT
         pv = np.array([reference(t + s) for s in controller.preview_times])
-        rec = controller(t, meas, Reference(*reference(t), preview=pv))
+        ref = Reference(*reference(t), preview=pv)
+        c0 = time.thread_time()
+        rec = controller(t, meas, ref)
+        cpu.append(time.thread_time() - c0)
         times.append(rec.solve_time_s)
         us.append(rec.u)
         bad += rec.status.value != "ok"
@@ -191,8 +292,8 @@ def closed_loop(controller: NmpcController, model: WristModel, steps: int) -> di
         errs.append(math.degrees(math.hypot(x[0] * math.cos(x[1]) - th * math.cos(ph),
                                             x[0] * math.sin(x[1]) - th * math.sin(ph))))
         meas = plant.step(rec.u)
-    return {"times": np.array(times), "errs": np.array(errs), "u": np.array(us),
-            "fallbacks": bad}
+    return {"times": np.array(times), "cpu": np.array(cpu), "errs": np.array(errs),
+            "u": np.array(us), "fallbacks": bad}
 
 
 def default_config() -> NmpcConfig:
@@ -267,7 +368,8 @@ def acados_worker(variant: str, config: dict, steps: int, out: Path, build_dir: 
     out.write_text(json.dumps({
         "variant": variant, "wrapper": ctl.wrapper, "build_s": build_s,
         "hpipm_mode": "SPEED_ABS" if variant == "tuned" else "BALANCE",
-        "rescaled": scales, "times": r["times"].tolist(), "errs": r["errs"].tolist(),
+        "rescaled": scales, "times": r["times"].tolist(), "cpu": r["cpu"].tolist(),
+        "errs": r["errs"].tolist(),
         "u": r["u"].tolist(), "fallbacks": r["fallbacks"]}))
 
 
@@ -291,7 +393,7 @@ def run_acados(variant: str, cfg: NmpcConfig, steps: int) -> dict:
     if res["rescaled"]:
         raise RuntimeError(f"acados ({variant}): the estimator rescaled the prediction model "
                            f"({res['rescaled'][:3]}), which acados was built without")
-    for k in ("times", "errs", "u"):
+    for k in ("times", "cpu", "errs", "u"):
         res[k] = np.asarray(res[k])
     return res
 
@@ -302,6 +404,19 @@ def stats(times_s: np.ndarray) -> tuple[float, float, float, float]:
     ms = 1e3 * np.asarray(times_s)
     return (float(np.median(ms)), float(np.percentile(ms, 95)), float(np.percentile(ms, 99)),
             float(ms.max()))
+
+
+def pool(res: dict[str, dict], per_round: list[dict[str, float]], name: str, r: dict,
+         n: int) -> None:
+    """Add a closed loop's result to ``res`` (times pooled over rounds; the loop is
+    deterministic, so inputs and errors are kept from the first) and its median (ms) to
+    the current round."""
+    if name in res:
+        for k in ("times", "cpu"):
+            res[name][k] = np.concatenate([res[name][k], r[k]])
+    else:
+        res[name] = dict(r, n=n)
+    per_round[-1][name] = 1e3 * float(np.median(r["times"]))
 
 
 def verdict(met: bool) -> str:
@@ -326,6 +441,9 @@ def main() -> None:
     ap.add_argument("--acados", action="store_true",
                     help="also acados SQP-RTI (builds .bench-venv/acados if needed)")
     ap.add_argument("--no-ipopt", action="store_true", help="skip IPOPT and SLSQP")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="repeat every closed loop this many times, in turn (times pooled; "
+                         "the ratios of each round printed)")
     ap.add_argument("--profile", action="store_true",
                     help="where our step's time goes (default config, each horizon)")
     ap.add_argument("--acados-worker", choices=tuple(ACADOS_VARIANTS), help=argparse.SUPPRESS)
@@ -368,6 +486,7 @@ def main() -> None:
     ok = True
     profiles = {}
     goals = {}
+    rounds: dict[int, list[dict[str, float]]] = {}
     for p in args.horizons:
         N = min(args.control_steps, p)
         cfg = dataclasses.replace(base_cfg, prediction_steps=p, control_steps=N,
@@ -381,6 +500,7 @@ def main() -> None:
             ("ours (numpy condensing)", NumpyCondensingController(model, cfg), steps, True),
             ("ours (recording)", NmpcController(model, cfg, record_prediction=True), steps,
              True),
+            (PROPOSAL, with_compiled_ekf(NmpcController(model, cfg)), steps, True),
             ("ours (casadi DAQP)", NmpcController(model, variant(
                 qp_solver=QpSolver.CASADI_DAQP)), steps, True),
             ("ours (paper, open loop)", NmpcController(model, variant(
@@ -392,24 +512,27 @@ def main() -> None:
             solvers += [("ipopt (MS)", IpoptController(model, cfg), steps, False),
                         ("slsqp (SS, FD)", SlsqpController(model, cfg), args.slsqp_steps,
                          False)]
-        res = {}
+        res: dict[str, dict] = {}
         exact = {name for name, _, _, same in solvers if same}
-        for name, ctl, n, _ in solvers:
-            res[name] = closed_loop(ctl, model, n)
-            res[name]["n"] = n
-        if acados_ok:
-            for variant_name, name in ACADOS_VARIANTS.items():
-                try:
-                    r = run_acados(variant_name, cfg, steps)
-                except RuntimeError as exc:
-                    print(f"acados {variant_name}, p = {p}: {exc}")
-                    continue
-                r["n"] = steps
-                res[f"{name} ({r['wrapper']})"] = r
-            # ours once more after acados: the machine's load drifts between the runs
-            res[f"{OURS} again"] = closed_loop(NmpcController(model, cfg), model, steps)
-            res[f"{OURS} again"]["n"] = steps
-            exact.add(f"{OURS} again")
+        per_round: list[dict[str, float]] = []  # medians (ms) of each round
+
+        for _ in range(args.rounds):
+            per_round.append({})
+            for name, ctl, n, _ in solvers:
+                pool(res, per_round, name, closed_loop(ctl, model, n), n)
+            if acados_ok:
+                for variant_name, name in ACADOS_VARIANTS.items():
+                    try:
+                        r = run_acados(variant_name, cfg, steps)
+                    except RuntimeError as exc:
+                        print(f"acados {variant_name}, p = {p}: {exc}")
+                        continue
+                    pool(res, per_round, f"{name} ({r['wrapper']})", r, steps)
+                # ours once more after acados: the machine's load drifts between the runs
+                pool(res, per_round, f"{OURS} again",
+                     closed_loop(NmpcController(model, cfg), model, steps), steps)
+                exact.add(f"{OURS} again")
+        rounds[p] = per_round
         if args.profile:
             profiles[p] = profile(NmpcController(model, cfg), model, steps)
         base = res[OURS]
@@ -426,25 +549,29 @@ def main() -> None:
             elif name.startswith("acados"):  # the same QPs, interior point to its tolerance
                 agree &= du <= args.tolerance_acados_w
             ok &= agree or name == OURS
-            st = stats(r["times"])
-            rows.append((p, name, n, *st, st[0] / base_median, du, rmse, ref_rmse, agree,
-                         r["fallbacks"]))
+            st, cpu = stats(r["times"]), stats(r["cpu"])
+            rows.append((p, name, n, *st, st[0] / base_median, cpu[0], cpu[2], du, rmse,
+                         ref_rmse, agree, r["fallbacks"]))
         tuned = [k for k in res if k.startswith(ACADOS_VARIANTS["tuned"])]
         oob = [k for k in res if k.startswith(ACADOS_VARIANTS["default"])]
         goals[p] = (stats(base["times"]), stats(res[tuned[0]]["times"]) if tuned else None,
                     stats(res[oob[0]]["times"]) if oob else None,
-                    stats(res[f"{OURS} again"]["times"]) if acados_ok else None)
+                    stats(res[f"{OURS} again"]["times"]) if acados_ok else None,
+                    stats(res[PROPOSAL]["times"]))
     print()
-    print(f"{'p':>3} {'solver':<28} {'steps':>5} {'median':>8} {'p95':>8} {'p99':>8} "
-          f"{'max':>8} {'ratio':>8} {'max du':>8} {'RMSE':>7} {'ours':>7} {'same':>5} "
-          f"{'fb':>3}")
-    print(f"{'':>3} {'':<28} {'':>5} {'ms':>8} {'ms':>8} {'ms':>8} {'ms':>8} "
-          f"{'x ours':>8} {'W':>8} {'deg':>7} {'deg':>7}")
+    print(f"{'p':>3} {'solver':<30} {'steps':>5} {'median':>7} {'p95':>7} {'p99':>7} "
+          f"{'max':>7} {'ratio':>7} {'cpu':>7} {'cpu':>7} {'max du':>8} {'RMSE':>6} "
+          f"{'ours':>6} {'same':>5} {'fb':>3}")
+    print(f"{'':>3} {'':<30} {'':>5} {'ms':>7} {'ms':>7} {'ms':>7} {'ms':>7} "
+          f"{'x ours':>7} {'median':>7} {'p99':>7} {'W':>8} {'deg':>6} {'deg':>6}")
     for r in rows:
-        print(f"{r[0]:>3} {r[1]:<28} {r[2]:>5} {r[3]:>8.3f} {r[4]:>8.3f} {r[5]:>8.3f} "
-              f"{r[6]:>8.3f} {r[7]:>8.2f} {r[8]:>8.1e} {r[9]:>7.3f} {r[10]:>7.3f} "
-              f"{str(r[11]):>5} {r[12]:>3}")
+        print(f"{r[0]:>3} {r[1]:<30} {r[2]:>5} {r[3]:>7.3f} {r[4]:>7.3f} {r[5]:>7.3f} "
+              f"{r[6]:>7.3f} {r[7]:>7.2f} {r[8]:>7.3f} {r[9]:>7.3f} {r[10]:>8.1e} "
+              f"{r[11]:>6.3f} {r[12]:>6.3f} {str(r[13]):>5} {r[14]:>3}")
     print()
+    print("steps: per round; median..max: StepRecord.solve_time_s (wall clock, pooled over "
+          "the rounds); cpu: the CPU time of the call (time.thread_time, without the time "
+          "the thread was preempted by other processes)")
     print("RMSE: top-view tracking error over the second half of the loop (SLSQP: over its "
           f"{args.slsqp_steps} steps, 'ours' over the same steps); max du: largest "
           "difference of the inputs sent from ours (W); same: |RMSE - ours| <= "
@@ -454,7 +581,15 @@ def main() -> None:
     for p, prof in profiles.items():
         print(f"profile, {OURS}, p = {p}: per-step medians in µs: "
               + ", ".join(f"{k} {v:.1f}" for k, v in prof.items()))
-    for p, (ours, tuned, oob, again) in goals.items():
+    for p, per_round in rounds.items():
+        if len(per_round) > 1:
+            tuned_key = [k for k in per_round[0] if k.startswith(ACADOS_VARIANTS["tuned"])]
+            print(f"rounds, p = {p}: median ms of {OURS} / {PROPOSAL}"
+                  + (" / tuned acados (ratio tuned/ours)" if tuned_key else "") + ": "
+                  + "; ".join(f"{r[OURS]:.3f} / {r[PROPOSAL]:.3f}" + (
+                      f" / {r[tuned_key[0]]:.3f} ({r[tuned_key[0]] / r[OURS]:.2f}x)"
+                      if tuned_key and tuned_key[0] in r else "") for r in per_round))
+    for p, (ours, tuned, oob, again, proposal) in goals.items():
         med, _, p99, _ = ours
         line = (f"goals, p = {p} ({base_cfg.estimator.value} estimator): median "
                 f"{med:.3f} ms (<= {GOAL_MEDIAN_MS}: {verdict(med <= GOAL_MEDIAN_MS)}), "
@@ -466,6 +601,11 @@ def main() -> None:
                      f"{tuned[0] / again[0]:.2f}x)")
         if oob is not None:
             line += f", acados out of the box / ours {oob[0] / med:.2f}x"
+        print(line)
+        line = (f"  {PROPOSAL}: median {proposal[0]:.3f} ms, p99 {proposal[2]:.3f} ms, "
+                f"{med / proposal[0]:.2f}x faster than ours")
+        if tuned is not None:
+            line += f", tuned acados / it {tuned[0] / proposal[0]:.2f}x"
         print(line)
     print(f"load average at the end {os.getloadavg()[0]:.2f}")
     print("all solvers agree" if ok else "SOLVERS DISAGREE")
