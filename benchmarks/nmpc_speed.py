@@ -273,27 +273,41 @@ def closed_loop(controller: NmpcController, model: WristModel, steps: int) -> di
     clock), the CPU time of each call (s: ``time.thread_time``, which leaves out the time
     the thread was not running, i.e. preemption by other processes), top-view errors (deg),
     inputs (W), fallbacks."""
-    plant = SimulatedPlant(model, dt=DT, method="rk4")
-    meas = plant.reset()
-    controller.reset()
-    times, cpu, errs, us, bad = [], [], [], [], 0
+    return lockstep([controller], model, steps)[0]
+
+
+def lockstep(controllers: list[NmpcController], model: WristModel, steps: int
+             ) -> list[dict]:
+    """:func:`closed_loop` of several controllers, each on its own plant, advanced step by
+    step together (the controllers take turns in going first), so that the machine's
+    load falls on all of them alike."""
+    plants = [SimulatedPlant(model, dt=DT, method="rk4") for _ in controllers]
+    meas = [plant.reset() for plant in plants]
+    for c in controllers:
+        c.reset()
+    logs = [{"times": [], "cpu": [], "errs": [], "u": [], "fallbacks": 0}
+            for _ in controllers]
+    order = list(range(len(controllers)))
     for i in range(steps):
         t = i * DT
-        pv = np.array([reference(t + s) for s in controller.preview_times])
-        ref = Reference(*reference(t), preview=pv)
-        c0 = time.thread_time()
-        rec = controller(t, meas, ref)
-        cpu.append(time.thread_time() - c0)
-        times.append(rec.solve_time_s)
-        us.append(rec.u)
-        bad += rec.status.value != "ok"
-        x = plant.state
         th, ph = reference(t)
-        errs.append(math.degrees(math.hypot(x[0] * math.cos(x[1]) - th * math.cos(ph),
-                                            x[0] * math.sin(x[1]) - th * math.sin(ph))))
-        meas = plant.step(rec.u)
-    return {"times": np.array(times), "cpu": np.array(cpu), "errs": np.array(errs),
-            "u": np.array(us), "fallbacks": bad}
+        for k in order if i % 2 == 0 else order[::-1]:
+            controller, plant, log = controllers[k], plants[k], logs[k]
+            pv = np.array([reference(t + s) for s in controller.preview_times])
+            ref = Reference(th, ph, preview=pv)
+            c0 = time.thread_time()
+            rec = controller(t, meas[k], ref)
+            log["cpu"].append(time.thread_time() - c0)
+            log["times"].append(rec.solve_time_s)
+            log["u"].append(rec.u)
+            log["fallbacks"] += rec.status.value != "ok"
+            x = plant.state
+            log["errs"].append(math.degrees(math.hypot(
+                x[0] * math.cos(x[1]) - th * math.cos(ph),
+                x[0] * math.sin(x[1]) - th * math.sin(ph))))
+            meas[k] = plant.step(rec.u)
+    return [{k: (np.array(v) if k != "fallbacks" else v) for k, v in log.items()}
+            for log in logs]
 
 
 def default_config() -> NmpcConfig:
@@ -346,7 +360,8 @@ def profile(controller: NmpcController, model: WristModel, steps: int) -> dict[s
 # ---------------------------------------------------------------------- acados
 def acados_worker(variant: str, config: dict, steps: int, out: Path, build_dir: Path
                   ) -> None:
-    """Inside the acados environment: acados' closed loop with ``config`` -> ``out``."""
+    """Inside the acados environment: acados' closed loop with ``config``, and ours with
+    the same ``config`` in lockstep beside it (:func:`lockstep`), -> ``out``."""
     import acados_rti  # sets up acados' library path (re-executes this command once)
 
     cfg = NmpcConfig(**{k: tuple(v) if isinstance(v, list) else v
@@ -364,13 +379,14 @@ def acados_worker(variant: str, config: dict, steps: int, out: Path, build_dir: 
             scales.append((float(s), float(m)))
         return moved
     ctl.ocp.set_thermal_scales = watch
-    r = closed_loop(ctl, model, steps)
+    r, ours = lockstep([ctl, NmpcController(model, cfg)], model, steps)
+
+    def plain(d: dict) -> dict:
+        return {k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in d.items()}
     out.write_text(json.dumps({
         "variant": variant, "wrapper": ctl.wrapper, "build_s": build_s,
         "hpipm_mode": "SPEED_ABS" if variant == "tuned" else "BALANCE",
-        "rescaled": scales, "times": r["times"].tolist(), "cpu": r["cpu"].tolist(),
-        "errs": r["errs"].tolist(),
-        "u": r["u"].tolist(), "fallbacks": r["fallbacks"]}))
+        "rescaled": scales, **plain(r), "ours": plain(ours)}))
 
 
 def run_acados(variant: str, cfg: NmpcConfig, steps: int) -> dict:
@@ -393,8 +409,9 @@ def run_acados(variant: str, cfg: NmpcConfig, steps: int) -> dict:
     if res["rescaled"]:
         raise RuntimeError(f"acados ({variant}): the estimator rescaled the prediction model "
                            f"({res['rescaled'][:3]}), which acados was built without")
-    for k in ("times", "cpu", "errs", "u"):
-        res[k] = np.asarray(res[k])
+    for d in (res, res["ours"]):
+        for k in ("times", "cpu", "errs", "u"):
+            d[k] = np.asarray(d[k])
     return res
 
 
@@ -528,6 +545,8 @@ def main() -> None:
                         print(f"acados {variant_name}, p = {p}: {exc}")
                         continue
                     pool(res, per_round, f"{name} ({r['wrapper']})", r, steps)
+                    pool(res, per_round, f"{OURS} beside {variant_name}", r["ours"], steps)
+                    exact.add(f"{OURS} beside {variant_name}")
                 # ours once more after acados: the machine's load drifts between the runs
                 pool(res, per_round, f"{OURS} again",
                      closed_loop(NmpcController(model, cfg), model, steps), steps)
@@ -552,12 +571,7 @@ def main() -> None:
             st, cpu = stats(r["times"]), stats(r["cpu"])
             rows.append((p, name, n, *st, st[0] / base_median, cpu[0], cpu[2], du, rmse,
                          ref_rmse, agree, r["fallbacks"]))
-        tuned = [k for k in res if k.startswith(ACADOS_VARIANTS["tuned"])]
-        oob = [k for k in res if k.startswith(ACADOS_VARIANTS["default"])]
-        goals[p] = (stats(base["times"]), stats(res[tuned[0]]["times"]) if tuned else None,
-                    stats(res[oob[0]]["times"]) if oob else None,
-                    stats(res[f"{OURS} again"]["times"]) if acados_ok else None,
-                    stats(res[PROPOSAL]["times"]))
+        goals[p] = {name: stats(r["times"]) for name, r in res.items()}
     print()
     print(f"{'p':>3} {'solver':<30} {'steps':>5} {'median':>7} {'p95':>7} {'p99':>7} "
           f"{'max':>7} {'ratio':>7} {'cpu':>7} {'cpu':>7} {'max du':>8} {'RMSE':>6} "
@@ -583,30 +597,29 @@ def main() -> None:
               + ", ".join(f"{k} {v:.1f}" for k, v in prof.items()))
     for p, per_round in rounds.items():
         if len(per_round) > 1:
-            tuned_key = [k for k in per_round[0] if k.startswith(ACADOS_VARIANTS["tuned"])]
-            print(f"rounds, p = {p}: median ms of {OURS} / {PROPOSAL}"
-                  + (" / tuned acados (ratio tuned/ours)" if tuned_key else "") + ": "
-                  + "; ".join(f"{r[OURS]:.3f} / {r[PROPOSAL]:.3f}" + (
-                      f" / {r[tuned_key[0]]:.3f} ({r[tuned_key[0]] / r[OURS]:.2f}x)"
-                      if tuned_key and tuned_key[0] in r else "") for r in per_round))
-    for p, (ours, tuned, oob, again, proposal) in goals.items():
-        med, _, p99, _ = ours
-        line = (f"goals, p = {p} ({base_cfg.estimator.value} estimator): median "
-                f"{med:.3f} ms (<= {GOAL_MEDIAN_MS}: {verdict(med <= GOAL_MEDIAN_MS)}), "
-                f"p99 {p99:.3f} ms (<= {GOAL_P99_MS:g}: {verdict(p99 <= GOAL_P99_MS)})")
-        if tuned is not None:
-            ratio = tuned[0] / med
-            line += (f", tuned acados / ours {ratio:.2f}x (>= {GOAL_ACADOS_RATIO}: "
-                     f"{verdict(ratio >= GOAL_ACADOS_RATIO)}; against ours again "
-                     f"{tuned[0] / again[0]:.2f}x)")
-        if oob is not None:
-            line += f", acados out of the box / ours {oob[0] / med:.2f}x"
-        print(line)
-        line = (f"  {PROPOSAL}: median {proposal[0]:.3f} ms, p99 {proposal[2]:.3f} ms, "
-                f"{med / proposal[0]:.2f}x faster than ours")
-        if tuned is not None:
-            line += f", tuned acados / it {tuned[0] / proposal[0]:.2f}x"
-        print(line)
+            print(f"rounds, p = {p}: medians (ms) of each round: " + "; ".join(
+                ", ".join(f"{k} {v:.3f}" for k, v in r.items() if k.startswith(
+                    (OURS, PROPOSAL, ACADOS_VARIANTS["tuned"]))) for r in per_round))
+    for p, g in goals.items():
+        med, _, p99, _ = g[OURS]
+        print(f"goals, p = {p}, {OURS} ({base_cfg.estimator.value} estimator): median "
+              f"{med:.3f} ms (<= {GOAL_MEDIAN_MS}: {verdict(med <= GOAL_MEDIAN_MS)}), p99 "
+              f"{p99:.3f} ms (<= {GOAL_P99_MS:g}: {verdict(p99 <= GOAL_P99_MS)})")
+        for variant_name, label in ACADOS_VARIANTS.items():
+            row = [k for k in g if k.startswith(label)]
+            if not row:
+                continue
+            beside = g[f"{OURS} beside {variant_name}"][0]
+            ratio = g[row[0]][0] / beside
+            print(f"  {row[0]} / ours, in lockstep in one process: {ratio:.2f}x "
+                  + (f"(>= {GOAL_ACADOS_RATIO}: {verdict(ratio >= GOAL_ACADOS_RATIO)}) "
+                     if variant_name == "tuned" else "")
+                  + f"(median {g[row[0]][0]:.3f} against {beside:.3f} ms); against the "
+                  f"separate runs of ours: {g[row[0]][0] / med:.2f}x, and "
+                  f"{g[row[0]][0] / g[OURS + ' again'][0]:.2f}x after it")
+        prop = g[PROPOSAL]
+        print(f"  {PROPOSAL}: median {prop[0]:.3f} ms, p99 {prop[2]:.3f} ms, "
+              f"{med / prop[0]:.2f}x faster than ours")
     print(f"load average at the end {os.getloadavg()[0]:.2f}")
     print("all solvers agree" if ok else "SOLVERS DISAGREE")
 
