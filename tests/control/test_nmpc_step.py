@@ -176,3 +176,22 @@ def test_prediction_is_recorded_only_when_asked(model: WristModel) -> None:
     np.testing.assert_array_equal(rec.u, rec2.u)  # recording changes nothing
     assert rec2.prediction.shape == (30, 2)
     assert {"predicted_temperatures_C", "cost", "qp_iterations"} <= set(rec2.extra)
+
+
+def test_shifted_plan_is_the_array_formula(model: WristModel) -> None:
+    """The warm start (scalar arithmetic, remembered per elapsed time) picks the rows of
+    ``floor((elapsed + h j) / h + 1e-9)``, clipped to the last move, also at the edges."""
+    for h in (1.0, 0.5, 0.3):
+        c = NmpcController(model, NmpcConfig(step_s=h))
+        N = c.ocp.N
+        c._plan = np.arange(3.0 * N).reshape(N, 3)
+        rng = np.random.default_rng(1)
+        cases = [0.0, -1e-10, 1e-12, 0.1, np.nextafter(0.1, 1), h - 1e-9, h - 1e-10, h,
+                 2.5 * h, c.config.horizon_s - 1e-6, *rng.uniform(0, c.config.horizon_s, 40)]
+        for e in cases:
+            for _ in range(2):  # computed, then remembered
+                got = c.shifted_plan(c._plan_t + e)
+                idx = np.floor((e + h * np.arange(N)) / h + 1e-9).astype(int)
+                np.testing.assert_array_equal(got, c._plan[np.minimum(idx, N - 1)])
+        assert c.shifted_plan(c.config.horizon_s) is None
+        assert c.shifted_plan(-1e-6) is None

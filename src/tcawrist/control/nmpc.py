@@ -141,7 +141,7 @@ class NmpcController:
                        if self.config.output_bias_time_s > 0 else 0.0)
         self._no_offset = np.zeros(2)
         self._h_steps = [self.config.step_s * j for j in range(self.ocp.N)]
-        self._shift_rows: dict[tuple[int, ...], np.ndarray] = {}
+        self._shift_rows: dict[float, np.ndarray] = {}
         self._no_prediction = np.empty((0, 2))
         self.max_power = np.full(3, float(self.ocp.max_power))
         self._lbx = np.zeros(3 * N)
@@ -218,11 +218,15 @@ class NmpcController:
         if elapsed < -1e-9 or elapsed >= self.config.horizon_s:
             return None
         # stage j of the new horizon starts inside move floor((elapsed + h j) / h) of the
-        # plan (scalar arithmetic: the same numbers as the array expression, ~3x faster)
-        idx = tuple(min(math.floor((elapsed + hj) / h + 1e-9), last) for hj in self._h_steps)
-        rows = self._shift_rows.get(idx)
+        # plan; a function of elapsed alone, which takes few distinct values in a loop of
+        # fixed period (remembered, at most 256 of them)
+        rows = self._shift_rows.get(elapsed)
         if rows is None:
-            rows = self._shift_rows[idx] = np.array(idx)
+            rows = np.array([min(math.floor((elapsed + hj) / h + 1e-9), last)
+                             for hj in self._h_steps])
+            if len(self._shift_rows) >= 256:
+                self._shift_rows.clear()
+            self._shift_rows[elapsed] = rows
         return self._plan[rows]
 
     # ------------------------------------------------------------------ reference
