@@ -499,6 +499,10 @@ def main() -> None:
             print(f"acados: skipped, its environment cannot be built here: {exc}")
     else:
         print("acados: not run (add --acados; it builds its own environment)")
+    # warm-up (libraries loaded, caches and the interpreter's specialisation warm): the
+    # first closed loop of a process is otherwise slower, whichever row it is
+    closed_loop(NmpcController(model, dataclasses.replace(base_cfg, timeout_s=10.0)), model,
+                min(steps, 200))
     rows = []
     ok = True
     profiles = {}
