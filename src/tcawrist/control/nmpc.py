@@ -110,7 +110,7 @@ class NmpcController:
     record_prediction
         Fill ``StepRecord.prediction`` and ``extra["predicted_temperatures_C"]``,
         ``extra["cost"]``, ``extra["qp_iterations"]`` (off by default: nothing in the loop
-        reads them; they cost 10-20 µs a step, docs/nmpc.md). ``extra["temperatures_C"]``,
+        reads them; they cost tens of µs a step, docs/nmpc.md). ``extra["temperatures_C"]``,
         ``extra["bias_rad"]`` and, after a failure, ``extra["error"]`` are always there.
 
     Attributes

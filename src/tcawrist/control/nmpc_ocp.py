@@ -136,8 +136,8 @@ def step_function(p: int, N: int) -> ca.Function:
     Outputs (:data:`STEP_OUTPUTS`), the quantities of :meth:`CondensedOcp.qp`: the
     weighted Jacobian ``J`` (2p x 3N) whose ``2 J'J`` is the tracking part of the
     Hessian; the gradient ``g`` (3N); the temperature rows' bounds ``ub`` (3 x p:
-    ``max(T_max - T_free, 0)``); the disturbance ``bias = offset + residual`` with the
-    filtered residual ``residual + alpha (z_meas - z(T0) - offset - residual)``; the
+    ``max(T_max - T_free, 0)``); the disturbance ``bias = offset + residual_next`` with
+    ``residual_next = residual + alpha (z_meas - z(T0) - offset - residual)``; the
     predicted ``top_view`` (2 x p, bias included); the weighted tracking ``error`` (2p)
     (``J`` is ``w d top_view / dU``).
 
