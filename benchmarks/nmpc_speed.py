@@ -276,11 +276,12 @@ def closed_loop(controller: NmpcController, model: WristModel, steps: int) -> di
     return lockstep([controller], model, steps)[0]
 
 
-def lockstep(controllers: list[NmpcController], model: WristModel, steps: int
-             ) -> list[dict]:
-    """:func:`closed_loop` of several controllers, each on its own plant, advanced step by
-    step together (the controllers take turns in going first), so that the machine's
-    load falls on all of them alike."""
+def lockstep(controllers: list[NmpcController], model: WristModel, steps: int,
+             block: int = 10) -> list[dict]:
+    """:func:`closed_loop` of several controllers, each on its own plant, advanced together
+    in blocks of ``block`` steps (the controllers take turns in going first), so that the
+    machine's load falls on all of them alike; within a block a controller runs alone (its
+    caches are its own, as in a real loop)."""
     plants = [SimulatedPlant(model, dt=DT, method="rk4") for _ in controllers]
     meas = [plant.reset() for plant in plants]
     for c in controllers:
@@ -288,24 +289,25 @@ def lockstep(controllers: list[NmpcController], model: WristModel, steps: int
     logs = [{"times": [], "cpu": [], "errs": [], "u": [], "fallbacks": 0}
             for _ in controllers]
     order = list(range(len(controllers)))
-    for i in range(steps):
-        t = i * DT
-        th, ph = reference(t)
-        for k in order if i % 2 == 0 else order[::-1]:
+    for b, i0 in enumerate(range(0, steps, block)):
+        for k in order if b % 2 == 0 else order[::-1]:
             controller, plant, log = controllers[k], plants[k], logs[k]
-            pv = np.array([reference(t + s) for s in controller.preview_times])
-            ref = Reference(th, ph, preview=pv)
-            c0 = time.thread_time()
-            rec = controller(t, meas[k], ref)
-            log["cpu"].append(time.thread_time() - c0)
-            log["times"].append(rec.solve_time_s)
-            log["u"].append(rec.u)
-            log["fallbacks"] += rec.status.value != "ok"
-            x = plant.state
-            log["errs"].append(math.degrees(math.hypot(
-                x[0] * math.cos(x[1]) - th * math.cos(ph),
-                x[0] * math.sin(x[1]) - th * math.sin(ph))))
-            meas[k] = plant.step(rec.u)
+            for i in range(i0, min(i0 + block, steps)):
+                t = i * DT
+                th, ph = reference(t)
+                pv = np.array([reference(t + s) for s in controller.preview_times])
+                ref = Reference(th, ph, preview=pv)
+                c0 = time.thread_time()
+                rec = controller(t, meas[k], ref)
+                log["cpu"].append(time.thread_time() - c0)
+                log["times"].append(rec.solve_time_s)
+                log["u"].append(rec.u)
+                log["fallbacks"] += rec.status.value != "ok"
+                x = plant.state
+                log["errs"].append(math.degrees(math.hypot(
+                    x[0] * math.cos(x[1]) - th * math.cos(ph),
+                    x[0] * math.sin(x[1]) - th * math.sin(ph))))
+                meas[k] = plant.step(rec.u)
     return [{k: (np.array(v) if k != "fallbacks" else v) for k, v in log.items()}
             for log in logs]
 
