@@ -38,7 +38,10 @@ name another estimator):
   (HPIPM SPEED_ABS, Cython wrapper) and out of the box, in a worker process of the
   separate environment that ``acados_env.py`` builds (``.bench-venv/acados``; acados'
   wheel would replace the project's casadi). If it cannot be built, the reason is
-  printed. Ours runs once more after acados ("again") to bracket the machine's load.
+  printed. The worker also runs ours in lockstep beside acados (``ours (default) beside
+  tuned``: both on their own plants, in turns of 10 steps, :func:`lockstep`): the same
+  moments of machine load for both, so the goal's ratio is taken from that pair. Ours
+  runs once more after acados ("again") to bracket the load.
 
 acados is built with the model's nominal thermal constants; the adaptive estimator's
 scales stay within the 1 % that triggers a rescaling here (plant = model), which the
