@@ -52,6 +52,16 @@ PATHS = ["existing.csv", "existing.toml", "out_exists", "out_exists/simulate.csv
          "bad_spec.toml", "calib.toml", "/proc/nope/x", "/proc/nope/x.toml", "a" * 300,
          "a" * 300 + ".toml", "", ".", "..", "ünï/çødé.csv", "x.txt", "x.gif", "-"]
 
+#: Arm files and presets: good ones, a wrist file, a malformed TOML, an unknown key, an
+#: empty file, four modules (a rig reads three IMUs), binaries, folders, nothing.
+ARMS = ["arm3", "arm3_upright", "nope", "missing.toml", "arm_bad.toml", "arm_key.toml",
+        "arm_empty.toml", "arm4.toml", "existing.toml", "binary.toml", "dir.toml", "a_file",
+        "a_file/x.toml", ""]
+BAD_ARMS = [a for a in ARMS if not a.startswith("arm3")]
+FAN_CHANNELS = ["3,4,5", "3", "9", "9,10,3", "3,4", "0,1,2", "3,3,4", "6", "11", "12", "-1",
+                "x", "", "nan", "3,4,5,9"]
+FAN_DUTIES = ["0.5", "1,0.5,0", "0", "1", "-1", "nan", "inf", "1.5", "0.5,0.5", "x", ""]
+
 vals = st.sampled_from
 number = vals(NUMBERS)
 quantity = vals(QUANTITIES)
@@ -203,11 +213,27 @@ COMMANDS: list[Command] = [
                  opt("--boot-delay", number), opt("--protocol-version", number),
                  opt("--mount-yaw-deg", number), opt("--imu-noise-deg", number),
                  opt("--therm", vals(["c_min_J_per_K=0.5", "x=1", "c_min_J_per_K=-1", "a"])),
-                 opt("--trace", path)],
+                 opt("--trace", path), opt("--fan-channels", vals(FAN_CHANNELS)),
+                 opt("--fan-max-rpm", number), opt("--fan-stall-after", number),
+                 opt("--fan-stall", vals(["1", "2", "3", "0", "4", "-1", "x"])),
+                 opt("--arm", vals(ARMS)), opt("--arm-plant", vals(["twin", "nominal", "x"]))],
         mistakes=[UNKNOWN, fixed("--params", "nope"), fixed("--params", "binary.toml"),
                   fixed("--params", "dir.toml"), fixed("--speed", "0"),
                   fixed("--drop", "1.5"), fixed("--therm", "x=1"),
-                  fixed("--trace", "out_exists"), fixed("--trace", "a_file/x")]),
+                  fixed("--trace", "out_exists"), fixed("--trace", "a_file/x"),
+                  # the fan and arm options (each mistake names the options it relies on)
+                  opt("--fan-channels", vals(["3,4", "0,1,2", "3,3,4", "6", "11", "12", "-1",
+                                              "x", "", "3,4,5,9"])),
+                  opt("--fan-max-rpm", vals(["-1", "0", "nan", "inf", "1e9", "abc"])),
+                  vals(["-1", "nan", "inf", "1e9", "x"]).map(
+                      lambda v: ["--fan-stall-after", v, "--fan-channels", "3,4,5"]),
+                  fixed("--fan-stall", "4", "--fan-channels", "3,4,5", "--fan-stall-after", "1"),
+                  fixed("--fan-stall", "0", "--fan-channels", "9", "--fan-stall-after", "1"),
+                  opt("--arm", vals(BAD_ARMS)),
+                  fixed("--arm", "arm3", "--arm-plant", "bogus"),
+                  fixed("--arm", "arm3", "--fan-channels", "9"),
+                  fixed("--arm", "arm3", "--imu-pty"),
+                  fixed("--arm", "arm3", "--params", "calibrated")]),
     Command(
         "rig calibrate", ["rig", "calibrate"],
         options=[opt("--port", st.one_of(vals(["/dev/ttyNOPE", ""]), path)),
@@ -215,12 +241,20 @@ COMMANDS: list[Command] = [
                  opt("--probe-power", number), opt("--probe-time", number),
                  opt("--imu-baud", number), opt("--params", st.one_of(word, path)),
                  opt("--channels", vals(["0,1,2", "0,0,0", "1,2", "x", "0,1,12"])),
-                 opt("--speed", number), opt("--boot-wait", number)],
+                 opt("--speed", number), opt("--boot-wait", number),
+                 opt("--arm", vals(ARMS))],
         mistakes=[UNKNOWN, fixed("--seconds", "0"), fixed("--speed", "0"),
                   fixed("--out", "x.txt"), fixed("--out", "existing.toml"),
                   fixed("--imu-baud", "3"), fixed("--probe-power", "-1"),
                   fixed("--params", "nope"), fixed("--channels", "0,0,0"),
-                  fixed("--out", "a_file/x.toml"), fixed("--boot-wait", "1e9")],
+                  fixed("--out", "a_file/x.toml"), fixed("--boot-wait", "1e9"),
+                  opt("--arm", vals(BAD_ARMS)),
+                  fixed("--arm", "arm3", "--probe-power", "1"),
+                  fixed("--arm", "arm3", "--imu-port", "/dev/ttyNOPE1"),
+                  fixed("--arm", "arm3", "--channels", "0,1,2,3"),
+                  fixed("--arm", "arm3", "--params", "calibrated"),
+                  vals(["nan", "inf", "1e9"]).map(
+                      lambda v: ["--arm", "arm3", "--mount-yaw-deg", v])],
         extra_codes=frozenset({1})),
     Command(
         "rig run", ["rig", "run", "--port", "/dev/ttyNOPE"],
@@ -232,7 +266,9 @@ COMMANDS: list[Command] = [
                  opt("--duty-cap", number), opt("-o", vals(["radius_deg=80", "x", "a=b"])),
                  opt("--reconnect-s", number), opt("--stale-ms", number),
                  opt("--speed", number), opt("--boot-wait", number),
-                 opt("--thermal-memory", path), opt("--imu-baud", number)],
+                 opt("--thermal-memory", path), opt("--imu-baud", number),
+                 opt("--fan-channels", vals(FAN_CHANNELS)), opt("--fan-duty", vals(FAN_DUTIES)),
+                 flag("--no-fan-tach"), opt("--arm", vals(ARMS)), opt("--lead-in", number)],
         mistakes=[UNKNOWN, fixed("--stale-ms", "1e9"), fixed("--rate", "0"),
                   fixed("--controller", "lqr"), fixed("--trajectory", "spiral"),
                   fixed("--duration", "1e9"), fixed("--duty-cap", "2"),
@@ -240,7 +276,26 @@ COMMANDS: list[Command] = [
                   opt("--calibration", vals(["binary.bin", "dir.toml", "calib.toml",
                                              "nope.toml"])),
                   opt("--out", vals(["a_file", "a_file/x", "out_exists"])),
-                  fixed("--reconnect-s", "-1")],
+                  fixed("--reconnect-s", "-1"),
+                  # the fan and arm options (each mistake names the options it relies on;
+                  # a model with a [fan] section only comes with a mistake)
+                  fixed("--fan-channels", "3,4,5", "--model", "paper"),
+                  fixed("--no-fan-tach", "--model", "paper"),
+                  vals(["3,4", "0,6,7", "9,10,11", "3,3,4", "-3,4,5", "3,4,x", "", "3,4,12"]).map(
+                      lambda v: ["--model", "fans.toml", "--fan-channels", v]),
+                  fixed("--model", "fans.toml", "--fan-channels", "3,4,5", "--channels", "0,1,5"),
+                  vals(["-1", "nan", "inf", "1.5", "0.5,0.5", "x", ""]).map(
+                      lambda v: ["--model", "fans.toml", "--fan-duty", v]),
+                  vals(["pid-paper-fans", "pid-tuned-fans", "nmpc-fans"]).map(
+                      lambda c: ["--model", "fans.toml", "--fan-duty", "0.5", "--controller", c]),
+                  opt("--arm", vals(BAD_ARMS)),
+                  vals(["-1", "nan", "inf", "1e9", "abc"]).map(
+                      lambda v: ["--arm", "arm3", "--lead-in", v]),
+                  fixed("--arm", "arm3", "--fan-duty", "0.5"),
+                  fixed("--arm", "arm3", "--no-fan-tach"),
+                  fixed("--arm", "arm3", "--model", "twin"),
+                  fixed("--arm", "arm3", "--controller", "nmpc-fans"),
+                  fixed("--arm", "arm3", "--channels", "0,1,2,3,4,5")],
         extra_codes=frozenset({1})),
 ]
 
@@ -269,6 +324,19 @@ def _make_sandbox(root: Path) -> None:
     spec = Path(__file__).resolve().parents[2] / "examples" / "sweeps" / "robustness.toml"
     (root / "spec.toml").write_text(spec.read_text())
     (root / "calib.toml").write_text("rest_quaternion = 'x'\n")
+    # parameter sets with fans, and arm files good and bad, for the rig's fan and arm options
+    import dataclasses
+
+    base = params.load("paper")
+    for name, placement in (("fans", "per_tca"), ("fans_shared", "shared")):
+        fan = params.FanParams(placement=params.FanPlacement(placement))
+        (root / f"{name}.toml").write_text(
+            params.to_toml(dataclasses.replace(base, name=name, fan=fan)))
+    module = "[[module]]\npreset = 'mini'\n"
+    (root / "arm_bad.toml").write_text("[[module]\npreset = 'mini'\n")
+    (root / "arm_key.toml").write_text(module + "bogus = 1\n")
+    (root / "arm_empty.toml").write_text("")
+    (root / "arm4.toml").write_text(module * 4)
     # a real log of `tcawrist simulate` (2 s), for show and identify
     from tcawrist.model import WristModel
     from tcawrist.sim import simulate
@@ -361,9 +429,9 @@ def _argv(cmd: Command) -> st.SearchStrategy[list[str]]:
 
 
 def _unshadowed(options: list[list[str]], mistakes: list[list[str]]) -> list[list[str]]:
-    """The options that do not repeat a mistake's option (the last occurrence would win and
-    turn the mistake into a valid, long run)."""
-    names = {m[0] for m in mistakes if m and m[0].startswith("-")}
+    """The options that do not repeat an option of a mistake (the last occurrence would win
+    and turn the mistake into a valid, long run)."""
+    names = {a for m in mistakes for a in m if a.startswith("-")}
     return [o for o in options if o[0] not in names]
 
 
@@ -416,3 +484,140 @@ def test_the_sandbox_offers_every_kind_of_hostile_path(sandbox: Path) -> None:
     assert not Path("/proc/nope").exists()
     assert len(("a" * 300).encode()) > 255
     assert {"a_file/x", "/proc/nope/x", "binary.toml", "dir.toml"} <= set(PATHS)
+
+
+# ------------------------------------------------------------- the rig's fan and arm options
+RUN = ["rig", "run", "--port", "/dev/ttyNOPE"]
+EMULATE = ["rig", "emulate", "--die-after", "0.05"]
+CALIBRATE = ["rig", "calibrate", "--port", "/dev/ttyNOPE", "--out", "new_calib.toml"]
+FANS, SHARED = ["--model", "fans.toml"], ["--model", "fans_shared.toml"]
+BAD_ARM_FILES = [("nope", "nope: no such arm file or preset (presets: arm3"),
+                 ("missing.toml", "missing.toml: no such arm file or preset"),
+                 ("arm_bad.toml", "arm_bad.toml: not valid TOML"),
+                 ("arm_key.toml", "module[1].bogus: unknown key"),
+                 ("arm_empty.toml", "module: need at least one [[module]] table"),
+                 ("arm4.toml", "has 4 modules; a rig reads at most 3 IMUs"),
+                 ("existing.toml", "existing.toml: environment: unknown key"),
+                 ("binary.toml", "binary.toml: cannot read"),
+                 ("dir.toml", "dir.toml: cannot read"),
+                 ("", "--arm: empty; give an arm preset (arm3, arm3_upright) or a TOML file")]
+#: (command line, what its one-line error must say). Each is refused before a port is opened.
+NEW_RIG_OPTION_ERRORS: list[tuple[list[str], str]] = [
+    # rig run: fans
+    ([*RUN, "--fan-channels", "3,4,5"], "--model paper has no [fan] section"),
+    ([*RUN, "--fan-duty", "0.5"], "--model paper has no [fan] section"),
+    ([*RUN, "--no-fan-tach"], "--no-fan-tach: --model paper has no [fan] section"),
+    ([*RUN, *FANS, "--fan-channels", "3,4"],
+     "--fan-channels: the [fan] section has 3 fan(s) (per_tca), got 2 channel(s)"),
+    ([*RUN, *SHARED, "--fan-channels", "3,4,5"],
+     "--fan-channels: the [fan] section has 1 fan(s) (shared), got 3 channel(s)"),
+    ([*RUN, *FANS, "--fan-channels", "3,4,5,9"], "the [fan] section has 3 fan(s)"),
+    ([*RUN, *FANS, "--fan-channels", "-3,4,5"], "--fan-channels: channels are 0..11"),
+    ([*RUN, *FANS, "--fan-channels", "3,4,12"], "--fan-channels: channels are 0..11"),
+    ([*RUN, *FANS, "--fan-channels", "3,4,x"], "--fan-channels: expected integers like 3,4,5"),
+    ([*RUN, *FANS, "--fan-channels", ""], "--fan-channels: expected integers like 3,4,5"),
+    ([*RUN, *FANS, "--fan-channels", "nan"], "--fan-channels: expected integers like 3,4,5"),
+    ([*RUN, *FANS, "--fan-channels", "0,6,7"], "fan channels: 0 cannot drive a fan; the "
+     "firmware allows channels 3, 4, 5, 9, 10"),
+    ([*RUN, *FANS, "--fan-channels", "9,10,11"], "fan channels: 11 cannot drive a fan"),
+    ([*RUN, *FANS, "--fan-channels", "3,3,4"], "fan channels: must be distinct"),
+    # a TCA channel and a fan channel on one timer
+    ([*RUN, *FANS, "--fan-channels", "3,4,5", "--channels", "0,1,5"],
+     "fan channel 3 shares its timer with TCA channel 5"),
+    ([*RUN, *FANS, "--channels", "0,1,4"], "fan channel 3 shares its timer with TCA channel 4"),
+    ([*RUN, *SHARED, "--fan-channels", "9", "--channels", "6,7,11"],
+     "fan channel 9 shares its timer with TCA channel 11"),
+    *[([*RUN, *FANS, "--fan-duty", v], "--fan-duty: need 1 or 3 duties in [0, 1]")
+      for v in ("-1", "nan", "inf", "-inf", "1.5", "1e309", "0.5,0.5", "1,1,1,1", "0.5,nan,1")],
+    ([*RUN, *FANS, "--fan-duty", "x"], "--fan-duty: expected a duty in [0, 1] or one per fan"),
+    ([*RUN, *FANS, "--fan-duty", ""], "--fan-duty: expected a duty in [0, 1] or one per fan"),
+    ([*RUN, *FANS, "--fan-duty", "0.5", "--controller", "nmpc-fans"],
+     "--fan-duty: holds the fans at a fixed duty, but 'nmpc-fans' drives them"),
+    ([*RUN, "--fan-duty", "1", "--controller", "pid-paper-fans"],
+     "but 'pid-paper-fans' drives them"),
+    # rig run: the arm
+    *[([*RUN, "--arm", a], msg) for a, msg in BAD_ARM_FILES],
+    *[([*RUN, "--arm", "arm3", "--lead-in", v], "--lead-in: must be in [0, 3600] s")
+      for v in ("-1", "nan", "inf", "1e9")],
+    ([*RUN, "--arm", "arm3", "--lead-in", "abc"], "Invalid value for '--lead-in'"),
+    ([*RUN, "--lead-in", "5"], "--lead-in: only with --arm"),
+    ([*RUN, "--arm", "arm3", "--fan-channels", "9"], "fans are for one wrist"),
+    ([*RUN, "--arm", "arm3", "--fan-duty", "0.5"], "fans are for one wrist"),
+    ([*RUN, "--arm", "arm3", "--no-fan-tach"], "fans are for one wrist"),
+    ([*RUN, "--arm", "arm3", "--model", "twin"], "--model: with --arm the arm file (arm3)"),
+    ([*RUN, "--arm", "arm3", "--controller", "pid-paper-fans"],
+     "--controller: expected one of pid-paper, pid-tuned, nmpc, nmpc-open-loop"),
+    ([*RUN, "--arm", "arm3", "--channels", "0,1,2,3,4,5"],
+     "--channels: need 9 distinct channels in 0..11"),
+    ([*RUN, "--arm", "arm3", "--channels", "0,1,2,3,4,5,6,7,7"], "need 9 distinct channels"),
+    ([*RUN, "--arm", "arm3", "--calibration", "calib.toml"],
+     "a calibration of one IMU; the arm has 3"),
+    ([*RUN, "--arm", "arm3", "--imu-port", "/dev/ttyNOPE1"], "--imu-port: an arm's IMUs"),
+    # rig emulate: fans
+    ([*EMULATE, "--fan-channels", "3,4"], "--fan-channels: one (shared) or three"),
+    ([*EMULATE, "--fan-channels", "0,1,2"], "fan channels: 0 cannot drive a fan"),
+    ([*EMULATE, "--fan-channels", "6"], "fan channels: 6 cannot drive a fan"),
+    ([*EMULATE, "--fan-channels", "11"], "fan channels: 11 cannot drive a fan"),
+    ([*EMULATE, "--fan-channels", "3,3,4"], "fan channels: must be distinct"),
+    ([*EMULATE, "--fan-channels", "12"], "--fan-channels: channels are 0..11"),
+    ([*EMULATE, "--fan-channels", "-1"], "--fan-channels: channels are 0..11"),
+    ([*EMULATE, "--fan-channels", "x"], "--fan-channels: expected integers"),
+    ([*EMULATE, "--fan-channels", "3", "--params", "fans.toml"],
+     "1 fan(s), but the [fan] section of fans.toml has 3"),
+    *[([*EMULATE, "--fan-max-rpm", v], "--fan-max-rpm: must be in [100, 60000] rpm")
+      for v in ("-1", "0", "nan", "inf", "1e9")],
+    ([*EMULATE, "--fan-max-rpm", "abc"], "Invalid value for '--fan-max-rpm'"),
+    *[([*EMULATE, "--fan-stall-after", v, "--fan-channels", "3,4,5"],
+       "--fan-stall-after: must be in [0, 1e+06] (emulated s)") for v in ("-1", "nan", "inf")],
+    ([*EMULATE, "--fan-stall-after", "1"], "--fan-stall-after: needs --fan-channels"),
+    ([*EMULATE, "--fan-stall", "2"], "--fan-stall: needs --fan-channels"),
+    ([*EMULATE, "--fan-stall", "0", "--fan-channels", "3,4,5", "--fan-stall-after", "1"],
+     "--fan-stall: a fan of --fan-channels, 1..3, got 0"),
+    ([*EMULATE, "--fan-stall", "2", "--fan-channels", "9", "--fan-stall-after", "1"],
+     "--fan-stall: a fan of --fan-channels, 1..1, got 2"),
+    ([*EMULATE, "--fan-stall", "1", "--fan-channels", "3,4,5"],
+     "--fan-stall: says which fan stalls at --fan-stall-after"),
+    ([*EMULATE, "--fan-stall", "x", "--fan-channels", "3"], "Invalid value for '--fan-stall'"),
+    # rig emulate: the arm
+    *[([*EMULATE, "--arm", a], msg) for a, msg in BAD_ARM_FILES],
+    ([*EMULATE, "--arm", "arm3", "--arm-plant", "bogus"],
+     "--arm-plant: expected twin or nominal, got 'bogus'"),
+    ([*EMULATE, "--arm-plant", "nominal"], "--arm-plant: only with --arm"),
+    ([*EMULATE, "--arm", "arm3", "--fan-channels", "9"], "no --fan-channels and no --imu-pty"),
+    ([*EMULATE, "--arm", "arm3", "--imu-pty"], "no --fan-channels and no --imu-pty"),
+    ([*EMULATE, "--arm", "arm3", "--params", "calibrated"], "--params: with --arm the arm file"),
+    # rig calibrate --arm
+    *[([*CALIBRATE, "--arm", a], msg) for a, msg in BAD_ARM_FILES],
+    ([*CALIBRATE, "--arm", "arm3", "--probe-power", "1"],
+     "--probe-power: identifies one wrist's IMU yaw"),
+    ([*CALIBRATE, "--arm", "arm3", "--imu-port", "/dev/ttyNOPE1"], "--imu-port: an arm's IMUs"),
+    ([*CALIBRATE, "--arm", "arm3", "--channels", "0,1,2,3"],
+     "--channels: need 9 distinct channels in 0..11"),
+    ([*CALIBRATE, "--arm", "arm3", "--params", "calibrated"], "--params: with --arm the arm file"),
+    *[([*CALIBRATE, "--arm", "arm3", "--mount-yaw-deg", v],
+       "--mount-yaw-deg: must be in [-360, 360] deg") for v in ("nan", "inf", "1e9")],
+    ([*CALIBRATE, "--arm", "arm3", "--out", "existing.toml"], "--out: existing.toml exists"),
+    ([*CALIBRATE, "--arm", "arm3", "--out", "a_file/x.toml"], "--out:"),
+]
+
+
+def _rig_case_id(argv: list[str]) -> str:
+    prefix = {"run": RUN, "emulate": EMULATE, "calibrate": CALIBRATE}[argv[1]]
+    return " ".join([argv[1], *argv[len(prefix):]])
+
+
+@pytest.mark.parametrize(("argv", "message"), NEW_RIG_OPTION_ERRORS,
+                         ids=[_rig_case_id(a) for a, _ in NEW_RIG_OPTION_ERRORS])
+def test_rig_fan_and_arm_options_are_one_line_errors(sandbox: Path, argv: list[str],
+                                                     message: str) -> None:
+    """A bad fan or arm option ends the command before any port is opened: exit 2, one line
+    naming the problem, no traceback, nothing written."""
+    before = _snapshot(sandbox)
+    res = RUNNER.invoke(app, argv)
+    out = res.output
+    assert res.exit_code == 2, (argv, res.exit_code, out[-2000:])
+    assert res.exception is None or isinstance(res.exception, SystemExit), (argv, out)
+    assert out.count("\n") == 1 and out.startswith("error: "), (argv, out)
+    assert message in out, (argv, out)
+    assert "Traceback" not in out and "port /dev/ttyNOPE" not in out, (argv, out)
+    assert _snapshot(sandbox) == before, argv

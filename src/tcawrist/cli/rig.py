@@ -142,8 +142,10 @@ def _link_config(params_name: str, channels: str, duty_cap: float, boot_wait: fl
 
 def _load_rig_arm(text: str) -> Any:
     """The arm of ``--arm`` (a preset or file), at most :data:`MAX_ARM_MODULES` modules."""
-    from tcawrist.arm_params import ParameterError, load_arm
+    from tcawrist.arm_params import ParameterError, arm_presets, load_arm
 
+    if not text.strip():
+        _fail(f"--arm: empty; give an arm preset ({', '.join(arm_presets())}) or a TOML file")
     try:
         a = load_arm(text)
     except (ParameterError, OSError) as exc:
@@ -166,9 +168,10 @@ def _rig_fans(model: str, fan_channels: str | None, fan_duty: str | None, tach: 
     except params.ParameterError:
         return (), None  # reported by _link_config with its own message
     if fan is None:
-        if fan_channels is not None or fan_duty is not None:
-            _fail(f"--fan-channels/--fan-duty: --model {model} has no [fan] section, which says "
-                  f"how many fans the rig has (docs/fans.md); add one or drop the fan options")
+        if fan_channels is not None or fan_duty is not None or not tach:
+            _fail(f"--fan-channels/--fan-duty/--no-fan-tach: --model {model} has no [fan] "
+                  f"section, which says how many fans the rig has (docs/fans.md); add one or "
+                  f"drop the fan options")
         return (), None
     try:
         chans = (parse_fan_channels(fan_channels, fan.count) if fan_channels is not None
@@ -249,8 +252,9 @@ def make_app() -> typer.Typer:
         fan_stall_after: Annotated[float | None, typer.Option(
             "--fan-stall-after", help="A fan stalls after this many emulated s (no airflow, "
             "tach 0).")] = None,
-        fan_stall: Annotated[int, typer.Option(
-            "--fan-stall", help="Which fan stalls (1 = the first of --fan-channels).")] = 1,
+        fan_stall: Annotated[int | None, typer.Option(
+            "--fan-stall", help="Which fan stalls at --fan-stall-after (1 = the first of "
+            "--fan-channels, the default).")] = None,
         arm: Annotated[str | None, typer.Option(
             "--arm", help="Emulate an arm rig (preset or TOML, at most 3 modules): 3N "
             "channels, one IMU per module (Serial1-3).")] = None,
@@ -283,8 +287,14 @@ def make_app() -> typer.Typer:
             _in("--fan-stall-after", fan_stall_after, 0.0, 1e6, " (emulated s)")
         try:
             fans = parse_fan_channels(fan_channels) if fan_channels is not None else ()
+            if fans and arm is None:  # the firmware's FAN_ALLOWED_MASK, beside TCAs 0-2
+                from tcawrist.hardware.link import check_fan_channels
+
+                check_fan_channels(fans, (0, 1, 2))
         except ValueError as exc:
             _fail(str(exc))
+        if fan_stall is not None and not fans:
+            _fail("--fan-stall: needs --fan-channels (the fans that can stall)")
         if fan_stall_after is not None and not fans:
             _fail("--fan-stall-after: needs --fan-channels (the fans that can stall)")
         arm_twin_p = None
@@ -294,6 +304,9 @@ def make_app() -> typer.Typer:
             if fans or imu_pty:
                 _fail("--arm: no --fan-channels and no --imu-pty with an arm (its IMUs are "
                       "on the Mega's Serial1-3)")
+            if params != "twin":
+                _fail(f"--params: with --arm the arm file ({arm}) is the emulated rig "
+                      f"(--arm-plant twin or nominal); drop --params")
             arm_twin_p = _load_rig_arm(arm)
             if arm_plant == "twin":
                 from tcawrist.experiments.arm import arm_twin
@@ -301,8 +314,11 @@ def make_app() -> typer.Typer:
                 arm_twin_p = arm_twin(arm_twin_p)
         elif arm_plant != "twin":
             _fail("--arm-plant: only with --arm")
-        if fans and not 1 <= fan_stall <= len(fans):
+        if fan_stall is not None and not 1 <= fan_stall <= len(fans):
             _fail(f"--fan-stall: a fan of --fan-channels, 1..{len(fans)}, got {fan_stall}")
+        if fan_stall is not None and fan_stall_after is None:
+            _fail("--fan-stall: says which fan stalls at --fan-stall-after; give "
+                  "--fan-stall-after too")
         if not 0 <= protocol_version <= 255:
             _fail(f"--protocol-version: must be in 0..255, got {protocol_version}")
         try:
@@ -333,7 +349,7 @@ def make_app() -> typer.Typer:
                 settle_s=settle, imu_pty=imu_pty, seed=seed,
                 trace_path=str(trace) if trace else None, fan_channels=fans,
                 fan_max_rpm=fan_max_rpm, fan_stall_after_s=fan_stall_after,
-                fan_stall_index=fan_stall - 1 if fans else 0, arm=arm_twin_p)
+                fan_stall_index=(fan_stall or 1) - 1 if fans else 0, arm=arm_twin_p)
         except ValueError as exc:
             _fail(str(exc))
         try:
@@ -398,7 +414,12 @@ def make_app() -> typer.Typer:
                 _fail("--probe-power: identifies one wrist's IMU yaw; for an arm give "
                       "--mount-yaw-deg (the IMUs' x axis against phi = 0 of their plates) "
                       "or edit each [[imu]]'s mount_quaternion")
+            if params != "paper":
+                _fail(f"--params: with --arm the arm file ({arm}) gives the rig's "
+                      f"resistances and supply; drop --params")
         _in("--seconds", seconds, 0.1, 600.0, " s")
+        if mount_yaw is not None:
+            _in("--mount-yaw-deg", mount_yaw, -360.0, 360.0, " deg")
         _in("--probe-time", probe_time, 0.1, 120.0, " s")
         _in("--speed", speed, *SPEED_RANGE)
         _in("--boot-wait", boot_wait, *BOOT_WAIT_S_RANGE, " s")
@@ -628,9 +649,9 @@ def make_app() -> typer.Typer:
             if imu_port:
                 _fail("--imu-port: an arm's IMUs are read by the firmware (Serial1-3); drop "
                       "--imu-port")
-            if fan_channels is not None or fan_duty is not None:
-                _fail("--fan-channels/--fan-duty: fans are for one wrist (docs/hardware.md, "
-                      "fans); drop them with --arm")
+            if fan_channels is not None or fan_duty is not None or not fan_tach:
+                _fail("--fan-channels/--fan-duty/--no-fan-tach: fans are for one wrist "
+                      "(docs/hardware.md, fans); drop them with --arm")
             lead = 20.0 if lead_in is None else lead_in
             _in("--lead-in", lead, 0.0, 3600.0, " s")
         else:
@@ -640,6 +661,9 @@ def make_app() -> typer.Typer:
                 _fail(f"--controller: {exc}")
             if lead_in is not None:
                 _fail("--lead-in: only with --arm (the wrist's references start at once)")
+            if fan_duty is not None and kind.drives_fans:
+                _fail(f"--fan-duty: holds the fans at a fixed duty, but '{kind.value}' "
+                      f"drives them; drop --fan-duty (or choose a heater controller)")
         _in("--rate", rate, *RATE_HZ_RANGE, " Hz")
         if duration is not None and not (math.isfinite(duration) and duration > 0):
             _fail(f"--duration: must be > 0 s, got {duration}")
@@ -743,9 +767,6 @@ def make_app() -> typer.Typer:
                 console.print(f"[bold yellow]warning[/]: model '{mp.name}': {msg}")
 
             if fan_opts is not None and fan_opts.hold is not None:
-                if kind.drives_fans:
-                    _fail(f"--fan-duty: holds the fans at a fixed duty, but '{kind.value}' "
-                          f"drives them; drop --fan-duty (or choose a heater controller)")
                 import dataclasses
 
                 cparams = dataclasses.replace(mp, fan=None)  # the loop sees the heaters only
