@@ -11,6 +11,8 @@ import pytest
 from tcawrist import params
 from tcawrist.model import WristModel
 from tcawrist.model.fan import LINEAR_BELOW, FanModel, mixing_matrix, shape
+from tcawrist.model.lagrangian import FanLayout
+from tcawrist.model.wrist import Variant
 from tcawrist.params import FanParams, FanPlacement, ParameterError, loads, to_toml, twin_fan
 
 
@@ -48,10 +50,30 @@ def test_sizes_and_no_fans_is_the_plain_model(base: params.WristParams,
     assert (fan_model.n_x, fan_model.n_u, fan_model.n_fans) == (10, 6, 3)
     assert np.array_equal(fan_model.p, plain.p)  # the Lagrangian's constants are the same
     assert fan_model.p_full.size == plain.p.size + 3 + 1 + 1 + 9
-    shared = WristModel(base.replace(fan=FanParams(placement=FanPlacement.SHARED)))
-    assert (shared.n_x, shared.n_u) == (8, 4)
-    instant = WristModel(base.replace(fan=FanParams(spin_up_s=0.0)))
-    assert (instant.n_x, instant.n_u) == (7, 6)  # no lag: the speed is the duty
+    for fan, sizes in ((FanParams(placement=FanPlacement.SHARED), (8, 4)),
+                       (FanParams(spin_up_s=0.0), (7, 6))):  # no lag: the speed is the duty
+        v = Variant(fans=FanLayout.of(base.replace(fan=fan)))
+        assert (v.n_x, v.n_u) == sizes
+
+
+@pytest.mark.slow
+def test_shared_and_instant_fans_compile_and_cool() -> None:
+    """The other two fan layouts (each a compiled library of its own: slow once)."""
+    from tcawrist.sim import SimulatedPlant
+
+    base = params.load("calibrated")
+    for fan in (FanParams(placement=FanPlacement.SHARED, max_gain=1.0),
+                FanParams(spin_up_s=0.0, max_gain=1.0)):
+        m = WristModel(base.replace(fan=fan))
+        plant = SimulatedPlant(m, method="rk4")
+        plant.reset()
+        on = np.r_[2.0, 2.0, 2.0, np.ones(m.n_fans)]
+        for _ in range(3000):
+            plant.apply(on)
+            plant.advance()
+        lam = np.asarray(base.effective_tca()["lam"])
+        np.testing.assert_allclose(plant.state[4:7] - 25.0, 2.0 / (2.0 * lam), rtol=1e-6)
+        assert plant.spec.n_channels == 3 + m.n_fans
 
 
 def test_casadi_conductance_is_the_fan_models_law(fan_params: params.WristParams,

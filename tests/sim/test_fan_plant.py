@@ -7,7 +7,7 @@ import pytest
 
 from tcawrist import params
 from tcawrist.model import WristModel
-from tcawrist.params import FanParams, FanPlacement
+from tcawrist.params import FanParams
 from tcawrist.sim import SimulatedPlant, read_log, simulate
 from tcawrist.sim.result import COLUMNS, LogError, log_columns
 
@@ -22,9 +22,6 @@ def test_spec_has_heaters_then_fans(fan_model: WristModel) -> None:
     s = plant.spec
     assert (s.n_channels, s.n_fans, s.n_heaters) == (6, 3, 3)
     assert s.max_power_W.tolist() == [5.0] * 3 + [0.8] * 3
-    shared = SimulatedPlant(WristModel(params.load("calibrated").replace(
-        fan=FanParams(placement=FanPlacement.SHARED))), method="rk4")
-    assert (shared.spec.n_channels, shared.spec.n_fans) == (4, 1)
     plain = SimulatedPlant(WristModel(params.load("calibrated")), method="rk4")
     assert (plain.spec.n_channels, plain.spec.n_fans) == (3, 0)
 
