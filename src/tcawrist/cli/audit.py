@@ -34,11 +34,11 @@ def register(app: typer.Typer) -> None:
             "--overwrite", help="Replace an existing --json file (never the input).")] = False,
         fans: Annotated[bool, typer.Option(
             "--fans", help="Also the limits with cooling fans (docs/fans.md): the circle's "
-            "frequency limit within the tolerance with fans of the set's [fan] max_gain, "
+            "frequency limit within the tolerance with fans of the set's \\[fan] max_gain, "
             "beside the passive one, and the instant-cooling ceiling.")] = False,
         fan_gain: Annotated[float | None, typer.Option(
             "--fan-gain", help="Fan gain g_max in [0, 20] (lambda = lambda_0 (1 + g_max) at "
-            "full speed) instead of the set's [fan] max_gain; implies --fans.")] = None,
+            "full speed) instead of the set's \\[fan] max_gain; implies --fans.")] = None,
     ) -> None:
         """What a parameter set can physically do, against the paper's claims.
 

@@ -67,11 +67,11 @@ def register(app: typer.Typer) -> None:
         ] = "nmpc",
         fans: Annotated[bool, typer.Option(
             "--fans", help="Fans as control inputs: the controller's fan variant on a model "
-            "and plant with a [fan] section, against the fan-limited physical bound. "
+            "and plant with a \\[fan] section, against the fan-limited physical bound. "
             "Without it both sets lose their fans (passive cooling).")] = False,
         fan_gain: Annotated[float | None, typer.Option(
-            "--fan-gain", help="The fan gain g_max in [0, 20] of model and plant (their [fan] "
-            "max_gain replaced; a set without [fan] gets the documented defaults, "
+            "--fan-gain", help="The fan gain g_max in [0, 20] of model and plant (their \\[fan] "
+            "max_gain replaced; a set without \\[fan] gets the documented defaults, "
             "docs/fans.md); implies --fans.")] = None,
         amplitude: Annotated[float, typer.Option(
             "--amplitude", help="Bending angle theta of the circle (deg), in (0, 60).")

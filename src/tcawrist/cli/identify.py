@@ -201,7 +201,7 @@ def identify_command(
         "--fit", help="Parameters to fit, comma-separated: k, b, c, C_th, lam (common to the "
         "three TCAs) or per TCA k1, c2, C_th3, lam1 ...; M (plate mass); friction, kappa "
         "(twin effects). Default: c,C_th from the pose alone, c,C_th,lam when the log has "
-        "measured temperatures. fan_gain (and fan_exponent): the [fan] section's gain from "
+        "measured temperatures. fan_gain (and fan_exponent): the \\[fan] section's gain from "
         "a log of fan steps, on its own (docs/identification.md).")] = None,
     fix: Annotated[str, typer.Option("--fix", help="Parameters to hold at the start value "
                                      "(removed from the fitted set), e.g. k,b.")] = "",

@@ -246,7 +246,7 @@ def make_app() -> typer.Typer:
         fan_channels: Annotated[str | None, typer.Option(
             "--fan-channels", help="Channels with a 4-pin fan wired, in the order of the TCAs "
             "they cool: three (one per TCA, e.g. 3,4,5) or one (shared); the fan model is "
-            "--params' [fan] section or its defaults.")] = None,
+            "--params' \\[fan] section or its defaults.")] = None,
         fan_max_rpm: Annotated[float, typer.Option(
             "--fan-max-rpm", help="Tachometer reading of a fan at full speed (rpm).")] = 3000.0,
         fan_stall_after: Annotated[float | None, typer.Option(
@@ -587,7 +587,7 @@ def make_app() -> typer.Typer:
             "than its default (key=value as for 'rig emulate --therm'): the host caps each "
             "channel to keep the device's bound below its cut.")] = [],  # noqa: B006
         fan_channels: Annotated[str | None, typer.Option(
-            "--fan-channels", help="Channels of fan 1, 2, 3 (--model's [fan] section says how "
+            "--fan-channels", help="Channels of fan 1, 2, 3 (--model's \\[fan] section says how "
             "many; default 3,4,5 per TCA, 3 shared).")] = None,
         fan_duty: Annotated[str | None, typer.Option(
             "--fan-duty", help="Hold the fans at this duty for the run, 0..1 (one value or one "

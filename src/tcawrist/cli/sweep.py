@@ -36,7 +36,7 @@ class _RunByDefault(TyperGroup):
 
 sweep_app = typer.Typer(
     cls=_RunByDefault, no_args_is_help=True,
-    help="Robustness studies: many closed-loop runs of the wrist ([base]) or the arm ([arm]) "
+    help="Robustness studies: many closed-loop runs of the wrist (\\[base]) or the arm (\\[arm]) "
          "from one TOML spec (docs/sweep.md). 'tcawrist sweep SPEC.toml --out R.parquet' "
          "runs or resumes a study.")
 
@@ -72,7 +72,7 @@ def run(
         "--ray-address local: the CPUs of that cluster.")] = None,
     ray_address: Annotated[str | None, typer.Option(
         "--ray-address", help="Run on Ray: auto (this machine's cluster), local (start "
-        "one here), host:port or ray://host:10001. Needs pip install 'tcawrist[ray]'.")
+        "one here), host:port or ray://host:10001. Needs pip install 'tcawrist\\[ray]'.")
     ] = None,
     case: Annotated[str | None, typer.Option(
         "--case", help="Run only this case (id or unique prefix) here and print its row; "
