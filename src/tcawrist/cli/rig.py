@@ -8,6 +8,7 @@ tests use to start the emulator in a subprocess.
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -68,6 +69,25 @@ def _check_speed(link: Any, speed: float, wait_s: float = SPEED_PROBE_S) -> floa
         _fail(f"--speed {speed:g}: the device's clock runs {ratio:.3g}x the wall clock (its "
               f"telemetry time over {got[1]:.2f} s); {hint}")
     return ratio
+
+
+#: EmulatorConfig fields named in its errors -> the `rig emulate` options that set them
+_EMULATOR_OPTIONS = {
+    "speed": "--speed", "drop_fraction": "--drop", "corrupt_fraction": "--corrupt",
+    "delay_s": "--delay-ms", "boot_delay_s": "--boot-delay",
+    "replug_downtime_s": "--replug-downtime", "settle_s": "--settle",
+    "fan_channels": "--fan-channels", "fan_max_rpm": "--fan-max-rpm",
+    "fan_stall_after_s": "--fan-stall-after", "fan_stall_index": "--fan-stall",
+    "arm": "--arm", "therm": "--therm",
+}
+
+
+def _emulator_error(msg: str) -> str:
+    """An emulator configuration error worded with the option the user gave."""
+    m = re.match(r"(?:EmulatorConfig\.)?([a-z_]+)(\b.*)", msg, re.S)
+    if m and m.group(1) in _EMULATOR_OPTIONS:
+        return _EMULATOR_OPTIONS[m.group(1)] + m.group(2)
+    return msg
 
 
 def _fail(msg: str, code: int = EXIT_USAGE) -> None:
@@ -351,11 +371,13 @@ def make_app() -> typer.Typer:
                 fan_max_rpm=fan_max_rpm, fan_stall_after_s=fan_stall_after,
                 fan_stall_index=(fan_stall or 1) - 1 if fans else 0, arm=arm_twin_p)
         except ValueError as exc:
-            _fail(str(exc))
+            _fail(_emulator_error(str(exc)))
         try:
             raise typer.Exit(serve(cfg))
         except KeyboardInterrupt:
             raise typer.Exit(0) from None
+        except ValueError as exc:  # the emulated rig refused its configuration
+            _fail(_emulator_error(str(exc)))
 
     @rig.command()
     def calibrate(
@@ -675,8 +697,17 @@ def make_app() -> typer.Typer:
         if imu_baud not in IMU_BAUDS:
             _fail(f"--imu-baud: expected one of {', '.join(map(str, IMU_BAUDS))}, got "
                   f"{imu_baud}")
+        if is_arm:
+            from tcawrist.control.arm_references import ARM_TRAJECTORIES
+
+            if trajectory not in ARM_TRAJECTORIES:
+                _fail(f"--trajectory: an arm follows one of {', '.join(ARM_TRAJECTORIES)}, "
+                      f"got {trajectory!r}")
         try:
             opts = parse_options(option)
+        except (ValueError, TypeError) as exc:
+            _fail(str(exc))
+        try:
             if is_arm:
                 from tcawrist.control.arm_references import make_arm_reference
 
@@ -686,7 +717,8 @@ def make_app() -> typer.Typer:
 
                 ref = make_reference(trajectory, **opts)
         except (ValueError, TypeError) as exc:
-            _fail(str(exc))
+            msg = str(exc)
+            _fail(msg if msg.startswith("--") or not opts else f"--option: {msg}")
         dur = ref.duration if duration is None else duration
         dt = 1.0 / rate
         family = (("nmpc" if kind.value.startswith("nmpc") else "pid") if is_arm

@@ -511,6 +511,7 @@ def make_arm_reference(name: str, arm: ArmParams, *, lead_in_s: float = 0.0,
     cls, base = ARM_TRAJECTORIES[name]
     opts: dict[str, float] = {**base, "cycles": float(cycles)}
     fields = set(cls.__dataclass_fields__)
+    given: dict[str, tuple[str, float]] = {}  # field -> the key and value as given
     for key, value in options.items():
         k, v = key, float(value)
         if key.endswith("_mm"):
@@ -519,9 +520,19 @@ def make_arm_reference(name: str, arm: ArmParams, *, lead_in_s: float = 0.0,
             raise ValueError(f"{name}: unknown option {key!r}; expected one of "
                              f"{', '.join(sorted(fields))} (or *_mm)")
         opts[k] = v
+        given[k] = (key, float(value))
     if not (math.isfinite(lead_in_s) and lead_in_s >= 0):
         raise ValueError(f"lead_in_s must be a finite time >= 0 s, got {lead_in_s}")
-    return TaskReference(cls(**opts), EqualBendIk.of(arm), float(lead_in_s), name)
+    try:
+        path = cls(**opts)
+    except ValueError as exc:  # name the option as given (mm stays mm), not the field
+        field_name = next((f for f in given if f"{cls.__name__}.{f}" in str(exc)), None)
+        if field_name is None:
+            raise
+        key, value = given[field_name]
+        raise ValueError(f"{name}: option {key}={value:g} is out of range "
+                         f"({str(exc).split(': ', 1)[-1].split(', got')[0]})") from None
+    return TaskReference(path, EqualBendIk.of(arm), float(lead_in_s), name)
 
 
 def arm_reference_cases() -> tuple[str, ...]:
