@@ -8,7 +8,8 @@ its digital twin (the twin's fan spread and coupling included), prints:
 2. the closed-loop bandwidth (``experiments/tracking.py: bandwidth_search``: largest
    top-view error over the second of two cycles at most 3°, 30 s hold first) of the tuned
    PID and the adaptive NMPC with the fans off (their passive runs: bit for bit the runs
-   without fans) and of ``pid-tuned-fans`` and ``nmpc-fans``, as a fraction of the bounds;
+   without fans) and of ``pid-tuned-fans`` and ``nmpc-fans``, as a fraction of the bounds,
+   and of ``nmpc-fans`` on the nominal plant (its own model: what the twin's mismatch costs);
 3. tracking of the reproduction's circle, square and star (`calibrated` sizes) at the
    paper's periods and 2x and 3x faster: top-view RMSE and largest error over the second
    cycle, the hottest true TCA temperature, and the heater and fan energy per cycle.
@@ -103,6 +104,13 @@ def main() -> None:
         print(f"| {kind.value} | {f:.4f} | {f / ref if ref else float('nan'):.2f} | "
               f"{f / b['passive_Hz']:.2f} | {f / b['fans_Hz']:.2f} | {len(trials)} |",
               flush=True)
+    # the fan NMPC on the nominal plant (its own model): what the twin's mismatch costs
+    f, trials = bandwidth_search(p, ControllerKind.NMPC_FANS, f_lo=0.02, f_hi=0.2,
+                                 rel_tol=a.rel_tol, plant=p)
+    bw["nmpc-fans-nominal-plant"] = {"bandwidth_Hz": f, "trials": [
+        list(map(float, t[:2])) + [bool(t[2])] for t in trials]}
+    print(f"| nmpc-fans, nominal plant | {f:.4f} | {f / ref if ref else float('nan'):.2f} | "
+          f"{f / b['passive_Hz']:.2f} | {f / b['fans_Hz']:.2f} | {len(trials)} |", flush=True)
     out["bandwidth"] = bw
     if not a.no_tracking:
         rows = []
