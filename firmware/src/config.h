@@ -9,7 +9,7 @@
 
 #define FW_VERSION_MAJOR 0
 #define FW_VERSION_MINOR 3
-#define FW_VERSION_PATCH 0
+#define FW_VERSION_PATCH 1
 
 /* USART0 <-> host through the Mega's ATmega16U2 USB bridge. 250000 baud is
  * exact with U2X at 16 MHz (UBRR = 7); 500000 (UBRR = 3) is also exact.

@@ -491,8 +491,12 @@ static void send(proto_msg_t *m)
     m->version = PROTO_VERSION;
     m->seq = tx_seq;
     uint8_t n = (uint8_t)proto_encode(m, buf, sizeof buf);
-    if (n && tx_frame(buf, n))
+    if (n) {
+        /* a frame dropped for a full transmit buffer still uses up its seq: the host sees
+           the gap and counts the frame as lost (docs/protocol.md section 4) */
+        (void)tx_frame(buf, n);
         tx_seq++;
+    }
 }
 
 static void send_hello_reply(void)

@@ -264,7 +264,7 @@ def test_cli_rig_calibrate_and_run_an_arm_against_the_emulator(tmp_path: Path) -
     (["--arm", "arm3", "--fan-duty", "1"], "fans are for one wrist"),
     (["--arm", "arm3", "--channels", "0,1,2,3"], "--channels: need 9 distinct channels"),
     (["--arm", "arm3", "--controller", "lqr"], "--controller: expected one of"),
-    (["--arm", "arm3", "--trajectory", "star"], "unknown arm trajectory 'star'"),
+    (["--arm", "arm3", "--trajectory", "star"], "--trajectory: an arm follows one of"),
     (["--lead-in", "5"], "--lead-in: only with --arm"),
 ])
 def test_cli_arm_options_are_one_line_errors(tmp_path: Path, args: list[str],

@@ -87,7 +87,7 @@ from tcawrist.hardware.therm import (
 __all__ = ["EmulatorConfig", "FirmwareState", "Emulator", "EmulatorProcess", "ThermalBound",
            "THERM", "TWIN_THERM", "PWM_TOP", "therm_args", "serve"]
 
-FIRMWARE_VERSION = (0, 3, 0)
+FIRMWARE_VERSION = (0, 3, 1)
 N_CHANNELS = 12
 HARD_DUTY_CAP = 52428
 #: Channels the firmware lets the host make fans (``config.h`` ``FAN_ALLOWED_MASK``).
