@@ -10,7 +10,9 @@ which is bilinear in (fan, temperature). The controller predicts with it and lin
 once per control period around the previous plan shifted to now (real-time iteration, as
 :class:`~tcawrist.control.nmpc.NmpcController`), condensing the temperatures exactly along
 the linearisation point: ``T = T_bar + G_P (P - P_bar) + G_w (w - w_bar)``, with
-time-varying ``G`` built from cumulative products of the decays.
+time-varying ``G`` built from cumulative products of the decays. Each of the two chains
+(the model's and the guard's) and its Jacobian in the moves is one compiled CasADi call
+(:class:`_CompiledChain`); the numpy chain (:class:`_Chain`) is its tested reference.
 
 **Fan variable.** The decision variable of a fan is its *gain fraction* ``w = v^m`` in
 ``[0, v_max^m]`` (``v`` the duty, ``m`` the fan law's exponent): at a settled speed the
@@ -246,6 +248,51 @@ class _Chain:
         return self.ambient + dT.T, KP, KW
 
 
+class _CompiledChain:
+    """:class:`_Chain` as one CasADi function: the temperatures at stages 1..p and their
+    Jacobian in the moves, from one call (module docstring; the same arithmetic, equal to
+    :class:`_Chain` to rounding, tested). ``w_bar`` is a convex combination of ``g0`` and
+    the moves (the rows of ``Gam`` and ``free`` sum to 1), so it needs no clip for moves in
+    ``[0, 1]``; the numpy chain's clip is a no-op there."""
+
+    def __init__(self, h: float, ambient: float, p: int, N: int, gains: np.ndarray,
+                 mix: np.ndarray, Gam: np.ndarray, free: np.ndarray, E1: np.ndarray) -> None:
+        import casadi as ca
+
+        nf = mix.shape[1]
+        lam, cth, T0 = ca.SX.sym("lam", 3), ca.SX.sym("cth", 3), ca.SX.sym("T0", 3)
+        g0 = ca.SX.sym("g0", nf)
+        U = ca.SX.sym("U", (3 + nf) * N)  # [P moves (N x 3), w moves (N x nf)], row-major
+        UP = ca.reshape(U[:3 * N], 3, N).T
+        UW = ca.reshape(U[3 * N:], nf, N).T
+        GamE = Gam @ E1
+        gm = ca.DM(gains[:, None] * mix)
+        dT = T0 - ambient
+        stages = []
+        for k in range(p):
+            wbar = free[k] * g0 + ca.mtimes(ca.DM(GamE[k:k + 1, :]), UW).T
+            lm = lam * (1 + ca.mtimes(gm, wbar))
+            la = -h * lm / cth
+            dT = ca.exp(la) * dT - ca.expm1(la) / lm * UP[min(k, N - 1), :].T
+            stages.append(dT + ambient)
+        T = ca.vertcat(*stages)  # stage-major: (stage, channel)
+        f = ca.Function("fan_chain", [lam, cth, T0, g0, U],
+                        [T, ca.densify(ca.jacobian(T, U))])
+        self.p, self.n = p, (3 + nf) * N
+        self._f = BufferedFunction(f)
+        self._in = [a[:, 0] for a in self._f.inputs]
+
+    def run(self, lam: np.ndarray, cth: np.ndarray, T0: np.ndarray, g0: np.ndarray,
+            U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Temperatures at stages 1..p (p, 3) and ``dT/dU`` (3 p, n; rows stage-major) at
+        the moves ``U`` (n,: heater moves, then fan moves, each row-major); copies."""
+        for buf, v in zip(self._in, (lam, cth, T0, g0, U), strict=True):
+            buf[:] = v
+        self._f.evaluate()
+        T, J = self._f.outputs
+        return T.reshape(self.p, 3).copy(), J.copy()
+
+
 class FanNmpcController:
     """NMPC of heater powers and fan duties (module docstring).
 
@@ -311,6 +358,11 @@ class FanNmpcController:
         self._model_chain = _Chain(h, self.thermal.ambient, p, N, gains, mix, Gam, free, E1)
         self._guard_chain = _Chain(h, self.thermal.ambient, p, N, cfg.guard_credit * gains,
                                    mix, Gam_g, free_g, E1)
+        # the same two chains, each one compiled call per step (what the QP uses)
+        self._model_fn = _CompiledChain(h, self.thermal.ambient, p, N, gains, mix, Gam,
+                                        free, E1)
+        self._guard_fn = _CompiledChain(h, self.thermal.ambient, p, N,
+                                        cfg.guard_credit * gains, mix, Gam_g, free_g, E1)
         self._guard_lam = self.thermal.lam * g
         self._guard_cth = self.thermal.c_th * g
         # cost: x = [P moves (N x 3) row-major, w moves (N x nf) row-major]
@@ -422,22 +474,18 @@ class FanNmpcController:
         """H, g, A, ub_a of the QP linearised at the moves ``U`` (N x (3 + nf)), and the
         predicted temperatures and cost there."""
         p, N, nf = self.p, self.N, self.nf
-        Pst, Wst = self.E1 @ U[:, :3], self.E1 @ U[:, 3:]
+        Uf = np.concatenate([U[:, :3].ravel(), U[:, 3:].ravel()])
         s = self.estimator.conductance_scale
         m = self.estimator.thermal_mass_scale
-        T, KP, KW = self._model_chain.run(s * self.thermal.lam, m * self.thermal.c_th, T0,
-                                          g0, Pst, Wst)
-        Tg, KPg, KWg = self._guard_chain.run(self._guard_lam, self._guard_cth, Tg0, gg0,
-                                             Pst, Wst)
-        # dT/dU (3p x n): heater moves act on their own channel only
-        J_T = self._jacobian(KP, KW)
+        T, J_T = self._model_fn.run(s * self.thermal.lam, m * self.thermal.c_th, T0, g0, Uf)
+        Tg, Ag = self._guard_fn.run(self._guard_lam, self._guard_cth, Tg0, gg0, Uf)
+        J_T = J_T.reshape(p, 3, self.n)  # dT/dU; heater moves act on their own channel only
         _, z, dz = self._static(T.T, self._p_vec)
         z = z.T + bias
         Cz = dz.reshape(2, p, 3).transpose(1, 0, 2)
         Jz = np.matmul(Cz, J_T).reshape(2 * p, self.n)
         J = self._w_rows[:, None] * Jz
         e = self._w_rows * (z - ref).ravel()
-        Uf = np.concatenate([U[:, :3].ravel(), U[:, 3:].ravel()])
         r0 = e - J @ Uf
         H = 2 * (J.T @ J) + self.H_reg
         dprev = np.zeros(self.n)
@@ -445,7 +493,6 @@ class FanNmpcController:
         dprev[3 * N:3 * N + nf] = u_prev[3:]
         grad = 2 * (J.T @ r0) - 2 * self._DRt @ dprev
         # guard temperatures: Tg + Ag (x - Uf) <= limit, relaxed to the zero-heating point
-        Ag = self._jacobian(KPg, KWg).reshape(3 * p, self.n)
         base = Ag @ Uf
         rhs = self.temperature_limit - Tg.ravel() + base
         at_zero = base - Ag[:, :3 * N] @ Uf[:3 * N]  # heaters off, fans as planned
