@@ -182,3 +182,13 @@ def test_folders_and_binary_files_are_not_parameter_files(tmp_path: Path) -> Non
     u.write_bytes(b"name = '\xff\xfe'\n")
     with pytest.raises(ParameterError, match="is not UTF-8 text"):
         params.load(u)
+
+
+def test_fan_placement_given_as_a_string_counts_its_fans():
+    from tcawrist.params import FanParams, FanPlacement
+
+    assert FanParams(placement="shared").placement is FanPlacement.SHARED
+    assert FanParams(placement="shared").count == 1
+    assert FanParams(placement="per_tca").count == 3
+    with pytest.raises(ValueError, match="FanParams.placement: expected one of"):
+        FanParams(placement="ceiling")

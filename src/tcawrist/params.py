@@ -292,6 +292,15 @@ class FanParams:
         "neighbour_fraction", 0.0, check=_fan_neighbour,
         doc="per_tca: fraction of each fan's cooling gain reaching each other TCA")
 
+    def __post_init__(self) -> None:
+        if not isinstance(self.placement, FanPlacement):  # "shared" from Python code
+            try:
+                object.__setattr__(self, "placement", FanPlacement(self.placement))
+            except ValueError:
+                raise ValueError(f"FanParams.placement: expected one of "
+                                 f"{', '.join(p.value for p in FanPlacement)}, got "
+                                 f"{self.placement!r}") from None
+
     @property
     def count(self) -> int:
         """Number of fans: 3 (one per channel) or 1 (shared)."""
