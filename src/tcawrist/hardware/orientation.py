@@ -295,18 +295,7 @@ class Calibration:
             Missing file, unknown suffix, syntax error or invalid values.
         """
         path = Path(path)
-        if not path.exists():
-            raise CalibrationError(f"{path}: no such calibration file (create one with "
-                                   f"'tcawrist rig calibrate --port PORT --out {path}')")
-        try:
-            if path.suffix == ".json":
-                d = json.loads(path.read_text())
-            elif path.suffix == ".toml":
-                d = tomllib.loads(path.read_text())
-            else:
-                raise CalibrationError(f"{path}: calibration files end in .toml or .json")
-        except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-            raise CalibrationError(f"{path}: cannot parse: {exc}") from exc
+        d = _read_calibration_file(path)
         if "rest_quaternion" not in d:
             raise CalibrationError(f"{path}: missing key 'rest_quaternion'")
         known = {"rest_quaternion", "mount_quaternion", "mount_yaw_deg", "samples",
@@ -384,6 +373,27 @@ def save_calibrations(calibrations: Sequence[Calibration], path: str | Path) -> 
     return path
 
 
+def _read_calibration_file(path: Path) -> Any:
+    """The parsed contents of a calibration file (.toml or .json).
+
+    Raises
+    ------
+    CalibrationError
+        Missing file, unknown suffix or syntax error.
+    """
+    if not path.exists():
+        raise CalibrationError(f"{path}: no such calibration file (create one with "
+                               f"'tcawrist rig calibrate --port PORT --out {path}')")
+    try:
+        if path.suffix == ".json":
+            return json.loads(path.read_text())
+        if path.suffix == ".toml":
+            return tomllib.loads(path.read_text())
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise CalibrationError(f"{path}: cannot parse: {exc}") from exc
+    raise CalibrationError(f"{path}: calibration files end in .toml or .json")
+
+
 def load_calibrations(path: str | Path, n: int) -> list[Calibration]:
     """The calibrations of ``n`` IMUs from a file: ``[[imu]]`` tables, or (``n = 1``) a file
     of :meth:`Calibration.save`.
@@ -394,18 +404,7 @@ def load_calibrations(path: str | Path, n: int) -> list[Calibration]:
         Missing or unreadable file, another number of IMUs, invalid values.
     """
     path = Path(path)
-    if not path.exists():
-        raise CalibrationError(f"{path}: no such calibration file (create one with "
-                               f"'tcawrist rig calibrate --port PORT --out {path}')")
-    try:
-        if path.suffix == ".json":
-            d = json.loads(path.read_text())
-        elif path.suffix == ".toml":
-            d = tomllib.loads(path.read_text())
-        else:
-            raise CalibrationError(f"{path}: calibration files end in .toml or .json")
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise CalibrationError(f"{path}: cannot parse: {exc}") from exc
+    d = _read_calibration_file(path)
     if not isinstance(d, dict) or "imu" not in d:
         if n != 1:
             raise CalibrationError(f"{path}: a calibration of one IMU; the arm has {n} "
