@@ -744,9 +744,13 @@ def arm_report(model: ArmParams | None = None, *, quick: bool = False,
                 from tcawrist.control.arm_references import ARM_TRAJECTORIES
 
                 opts = (("period_s", ARM_TRAJECTORIES[traj][1]["period_s"] / 3),)
+            # a perturbed twin is a plant the controllers do not know: every guard there is
+            # safe for the sweep's model error (the twin keeps the paper's nominal guard)
+            gme = 0.0 if label == "twin" else float(SWEEP_SETTINGS["guard_model_error"])
             for c in controllers:
                 sc = ArmScenario(model=model, plant=arms[label], controller=c,
-                                 trajectory=traj, trajectory_options=opts, lead_in_s=lead)
+                                 trajectory=traj, trajectory_options=opts, lead_in_s=lead,
+                                 guard_model_error=gme)
                 if on_run is not None:
                     on_run(f"{label}: {traj}, {c.value}")
                 rows.append(_row(label, sc, sc.run()))
@@ -766,8 +770,10 @@ def format_arm_report(report: ArmReport) -> str:
            "",
            f"Tip error in the top view after a {report.lead_in_s:g} s lead-in (mm); bend "
            "RMSE per module from the mount (°); hottest TCA (°C); controller time per call "
-           "(median / p99, ms)." + (" Quick run: periods divided by 3." if report.quick
-                                     else ""), ""]
+           "(median / p99, ms). The twin runs behind the nominal thermal guard; every other "
+           f"plant behind a guard safe for a "
+           f"{float(SWEEP_SETTINGS['guard_model_error']) * 100:g} % model error."
+           + (" Quick run: periods divided by 3." if report.quick else ""), ""]
     plants = list(dict.fromkeys(r.plant for r in report.rows))
     for plant in plants:
         out += [f"**Plant: {plant}**", "",
