@@ -171,3 +171,14 @@ def test_loop_needs_a_fan_guard_on_a_fan_plant(fan_params: params.WristParams) -
     assert "P4_W" not in cols and "T4_est_C" not in cols and "T4_C" not in cols
     s = res.summary()
     assert s["max_power_W"] <= 7.2 + 1e-9 and s["max_fan_duty"] == 1.0
+
+
+def test_the_credit_is_what_keeps_weak_fans_safe(fan_params: params.WristParams) -> None:
+    """Fans that cool at half the model's gain: a guard crediting half is safe, one crediting
+    the full gain lets the greedy heater past T_max (the credit is a safety parameter)."""
+    weak = dataclasses.replace(fan_params, fan=dataclasses.replace(
+        fan_params.fan, gain_scale=(0.5, 0.5, 0.5)))
+    safe = _run(fan_params, weak, FanGuard(fan_params, 0.1, credit=0.5), duration=150.0)
+    assert np.max(safe.x[:, 4:7]) <= T_MAX + 1e-6
+    unsafe = _run(fan_params, weak, FanGuard(fan_params, 0.1, credit=1.0), duration=150.0)
+    assert np.max(unsafe.x[:, 4:7]) > T_MAX + 1.0

@@ -156,7 +156,12 @@ class FanGuard(ThermalGuard):
         d = np.clip(np.nan_to_num(np.asarray(duty, float).reshape(self.n_fans), nan=0.0),
                     0.0, 1.0)
         _, mean = self._speed_bound_step(d)
-        return 1.0 + self.credit * self.fan.fan_gain(mean)
+        return self._credited(mean)
+
+    def _credited(self, mean_speed: np.ndarray) -> np.ndarray:
+        """The credited conductance multiplier at a mean fan speed (the one place the
+        credit enters)."""
+        return 1.0 + self.credit * self.fan.fan_gain(mean_speed)
 
     # ------------------------------------------------------------------ the guard
     def limit(self) -> np.ndarray:
@@ -198,7 +203,7 @@ class FanGuard(ThermalGuard):
         u = np.asarray(u_applied, float).reshape(self.n_channels)
         duty = np.clip(np.nan_to_num(u[self.n_heaters:], nan=0.0), 0.0, 1.0)
         s_end, s_mean = self._speed_bound_step(duty)
-        m = 1.0 + self.credit * self.fan.fan_gain(s_mean)
+        m = self._credited(s_mean)
         self.temperatures = self.thermal.step_with(self.temperatures, u[:self.n_heaters], m)
         self.fan_speed_bound = s_end
         return self.temperatures
