@@ -176,6 +176,7 @@ def test_closed_loop_over_the_link_matches_the_simulation(tmp_path: Path,
     assert [e for e in trace(tr) if "rx" in e][-1]["rx"] == "STOP"
 
 
+@pytest.mark.slow
 def test_drop_10_percent_of_frames(tmp_path: Path, sim_metrics: dict) -> None:
     res, log_path, tr = rig_run(tmp_path, 10.0, "--drop", "0.1", "--seed", "1")
     assert res.completed, res.stop_reason
@@ -189,6 +190,7 @@ def test_drop_10_percent_of_frames(tmp_path: Path, sim_metrics: dict) -> None:
     assert last_applied(tr) == [0] * 12
 
 
+@pytest.mark.slow
 def test_corrupted_bytes_are_rejected_and_the_loop_recovers(tmp_path: Path,
                                                             sim_metrics: dict) -> None:
     res, log_path, tr = rig_run(tmp_path, 10.0, "--corrupt", "0.002", "--seed", "2")
@@ -205,6 +207,7 @@ def test_corrupted_bytes_are_rejected_and_the_loop_recovers(tmp_path: Path,
     assert last_applied(tr) == [0] * 12
 
 
+@pytest.mark.slow
 def test_delayed_replies(tmp_path: Path, sim_metrics: dict) -> None:
     res, log_path, tr = rig_run(tmp_path, 10.0, "--delay-ms", "40")
     assert res.completed, res.stop_reason
@@ -228,6 +231,7 @@ def test_stale_imu_ends_the_run_with_zero_power(tmp_path: Path) -> None:
     assert [e for e in trace(tr) if "rx" in e][-1]["rx"] == "STOP"
 
 
+@pytest.mark.slow
 def test_emulator_killed_mid_run(tmp_path: Path) -> None:
     res, log_path, tr = rig_run(tmp_path, 10.0, "--die-after", "4", reconnect_s=0.5)
     assert not res.completed
@@ -244,6 +248,7 @@ def test_emulator_killed_mid_run(tmp_path: Path) -> None:
     assert [e.get("event") for e in trace(tr)][-2:] == ["die", "exit"]
 
 
+@pytest.mark.slow
 def test_unplug_and_replug_reconnects_and_continues(tmp_path: Path) -> None:
     sym = str(tmp_path / "ttyRIG")
     res, log_path, tr = rig_run(tmp_path, 10.0, "--link", sym, "--replug-after", "4",
@@ -263,6 +268,7 @@ def test_unplug_and_replug_reconnects_and_continues(tmp_path: Path) -> None:
     assert len(boots) >= 2
 
 
+@pytest.mark.slow
 def test_mcu_reboot_mid_run_is_rehandshaked(tmp_path: Path) -> None:
     res, log_path, tr = rig_run(tmp_path, 10.0, "--reboot-after", "4", "--boot-delay", "0.2")
     assert res.completed, res.stop_reason
@@ -403,6 +409,7 @@ def test_closed_loop_in_real_time_30s(tmp_path: Path, sim_metrics: dict) -> None
     assert res.timing.p99_s < 0.005
 
 
+@pytest.mark.slow
 def test_nmpc_over_the_link_matches_the_simulation(tmp_path: Path) -> None:
     from tcawrist.control import nmpc
 
@@ -429,6 +436,7 @@ def test_nmpc_over_the_link_matches_the_simulation(tmp_path: Path) -> None:
     assert last_applied(tr) == [0] * 12
 
 
+@pytest.mark.slow
 def test_imu_on_its_own_port(tmp_path: Path) -> None:
     """``rig run --imu-port``: the N100 read by the host; the firmware's IMU_STALE ignored."""
     from typer.testing import CliRunner

@@ -219,6 +219,7 @@ def _pool_vs_ray(study, pool: LocalPool, tmp_path: Path) -> dict:  # noqa: ANN00
     return pool
 
 
+@pytest.mark.slow
 @pytest.mark.ray
 def test_pool_and_ray_give_identical_rows(ray_local, pool: LocalPool,  # noqa: ANN001
                                           tmp_path: Path) -> None:
