@@ -21,9 +21,8 @@ name another estimator):
   compiled pose map) through ``solve_ocp``, the step before the one-call condensing;
 * ours (recording): ours with ``record_prediction=True`` (prediction, predicted
   temperatures, cost in the ``StepRecord``);
-* ours (compiled EKF, proposal): ours with the estimator's update as one compiled CasADi
-  call (:class:`CompiledEkfUpdate`, defined here: a measured proposal for
-  ``tcawrist.control.estimators``, not the product);
+* ours (numpy EKF): ours with the estimator's numpy update (``ThermalEkf(compiled=False)``,
+  the reference of the compiled one the product runs);
 * ours (casadi DAQP): the QP through CasADi's conic interface (rebuilt every step);
 * ours (paper, open loop) / ours (EKF): the paper's open-loop temperature estimate / the
   EKF without the thermal-mass scale, instead of the adaptive estimator;
@@ -90,8 +89,8 @@ ACADOS_VARIANTS = {"tuned": "acados RTI tuned", "default": "acados RTI oob"}
 GOAL_MEDIAN_MS, GOAL_P99_MS, GOAL_ACADOS_RATIO = 0.15, 1.0, 1.5
 #: the row every ratio and input difference refers to
 OURS = "ours (default)"
-#: the row of the estimator update compiled (a proposal for estimators.py)
-PROPOSAL = "ours (compiled EKF, proposal)"
+#: the row of the estimator's numpy update (the reference of the compiled one)
+PROPOSAL = "ours (numpy EKF)"
 
 
 class IpoptController(NmpcController):
@@ -175,94 +174,9 @@ class NumpyCondensingController(NmpcController):
         return super().solve_ocp(T, U, ref, u_prev, bias, start)
 
 
-class CompiledEkfUpdate:
-    """A proposal measured here, not the product: ``ThermalEkf.update`` as one compiled
-    CasADi call (predict with ``ThermalStep.step_scaled``'s law and its derivatives, the
-    static top view and its Jacobian, the 2x2 innovation inverse, the Joseph update, the
-    clamps), the same arithmetic in the same order as the numpy code of
-    ``tcawrist.control.estimators``. Bound to one estimator (it reads its noise matrices
-    and state layout) in place of its ``update``; ``max du`` of its row shows that it
-    reproduces the product's estimates.
-    """
-
-    def __init__(self, est: object) -> None:
-        from tcawrist.model.compiled import BufferedFunction, compile_functions
-
-        th = est.thermal
-        n, i_s, i_m, i_b = est._n, est._is, est._im, est._ib
-        x, P = ca.SX.sym("x", n), ca.SX.sym("P", n, n)
-        u, has_u, yv = ca.SX.sym("u", 3), ca.SX.sym("has_u"), ca.SX.sym("y", 2)
-        par = ca.SX.sym("p", static_symbolic().size1_in(1))
-        lam0, cth0, ta, h = ca.DM(th.lam), ca.DM(th.c_th), th.ambient, th.h
-        s = x[i_s] if i_s is not None else 1.0
-        m = x[i_m] if i_m is not None else 1.0
-        lam, cth = s * lam0, m * cth0
-        a = ca.exp(-h * lam / cth)
-        dT = x[:3] - ta
-        ss = u / lam
-        nxt = ta + a * (dT - ss) + ss
-        d_s = (-(h * lam0 / cth) * a) * (dT - ss) - (1.0 - a) * ss / s
-        d_m = ((h * lam / (cth * m)) * a) * (dT - ss)
-        F = ca.SX.eye(n)
-        rate = -est.dt * np.asarray(th.lam) / np.asarray(th.c_th)
-        for i in range(3):
-            F[i, i] = ca.exp(rate[i] * (s / m))
-            if i_s is not None:
-                F[i, i_s] = d_s[i]
-            if i_m is not None:
-                F[i, i_m] = d_m[i]
-        xp = ca.vertcat(nxt, x[3:])
-        Pp = F @ P @ F.T + ca.DM(est._Q)
-        x1 = ca.if_else(has_u > 0, xp, x)
-        P1 = ca.if_else(has_u > 0, Pp, P)
-        _, z, Cz = static_symbolic()(x1[:3], par)
-        C = ca.horzcat(Cz, ca.SX.zeros(2, n - 3))
-        if i_b is not None:
-            C[:, i_b:i_b + 2] = ca.SX.eye(2)
-            z = z + x1[i_b:i_b + 2]
-        R = ca.DM(est._R)
-        y = ca.vertcat(yv[0] * ca.cos(yv[1]), yv[0] * ca.sin(yv[1]))
-        CP = C @ P1
-        S = CP @ C.T + R
-        det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
-        S_inv = ca.vertcat(ca.horzcat(S[1, 1], -S[0, 1]), ca.horzcat(-S[1, 0], S[0, 0])) / det
-        K = (S_inv @ CP).T
-        innov = y - z
-        x2 = x1 + K @ innov
-        IKC = ca.SX.eye(n) - K @ C
-        P2 = IKC @ P1 @ IKC.T + K @ R @ K.T
-        x3 = ca.vertcat(ca.fmax(x2[:3], ta), x2[3:])
-        for i in (i_s, i_m):
-            if i is not None:
-                x3[i] = ca.fmin(ca.fmax(x3[i], 0.2), 5.0)
-        f = ca.Function(f"bench_ekf_update{n}", [x, P, u, has_u, yv, par], [x3, P2, innov])
-        self._f = BufferedFunction(compile_functions(f"tcawrist_{f.name()}", [f])[f.name()])
-        self._f.inputs[5][:, 0] = np.asarray(est._static.model.p, float)
-        self.est = est
-
-    def __call__(self, u_sent: np.ndarray | None, measurement: tuple[float, float]
-                 ) -> np.ndarray:
-        """``ThermalEkf.update``, compiled."""
-        f, est = self._f, self.est
-        ins = f.inputs
-        ins[0][:, 0] = est._x
-        ins[1][...] = est.covariance
-        if u_sent is None:
-            ins[3][0, 0] = 0.0
-        else:
-            ins[3][0, 0] = 1.0
-            ins[2][:, 0] = u_sent
-        ins[4][0, 0], ins[4][1, 0] = measurement[0], measurement[1]
-        f.evaluate()
-        est._x = f.outputs[0][:, 0].copy()
-        est.covariance = f.outputs[1].copy()
-        est.innovation = f.outputs[2][:, 0].copy()
-        return est._x[:3].copy()
-
-
-def with_compiled_ekf(ctl: NmpcController) -> NmpcController:
-    """``ctl`` with its estimator's update compiled (:class:`CompiledEkfUpdate`)."""
-    ctl.estimator.update = CompiledEkfUpdate(ctl.estimator)
+def with_numpy_ekf(ctl: NmpcController) -> NmpcController:
+    """``ctl`` with its estimator's numpy update instead of the compiled call."""
+    ctl.estimator._compiled = None  # noqa: SLF001 -- the reference path, for the benchmark
     return ctl
 
 
@@ -526,7 +440,7 @@ def main() -> None:
             ("ours (numpy condensing)", NumpyCondensingController(model, cfg), steps, True),
             ("ours (recording)", NmpcController(model, cfg, record_prediction=True), steps,
              True),
-            (PROPOSAL, with_compiled_ekf(NmpcController(model, cfg)), steps, True),
+            (PROPOSAL, with_numpy_ekf(NmpcController(model, cfg)), steps, True),
             ("ours (casadi DAQP)", NmpcController(model, variant(
                 qp_solver=QpSolver.CASADI_DAQP)), steps, True),
             ("ours (paper, open loop)", NmpcController(model, variant(
@@ -628,7 +542,7 @@ def main() -> None:
                   f"{g[row[0]][0] / g[OURS + ' again'][0]:.2f}x after it")
         prop = g[PROPOSAL]
         print(f"  {PROPOSAL}: median {prop[0]:.3f} ms, p99 {prop[2]:.3f} ms, "
-              f"{med / prop[0]:.2f}x faster than ours")
+              f"{prop[0] / med:.2f}x the time of ours (the compiled update)")
     print(f"load average at the end {os.getloadavg()[0]:.2f}")
     print("all solvers agree" if ok else "SOLVERS DISAGREE")
 

@@ -16,12 +16,15 @@ open-loop model. Both use the exact zero-order-hold discretisation of Eq. (1).
 from __future__ import annotations
 
 import math
+from functools import cache
 from typing import Protocol, runtime_checkable
 
+import casadi as ca
 import numpy as np
 
+from tcawrist.model.compiled import BufferedFunction, compile_functions
 from tcawrist.model.kinematics import top_view
-from tcawrist.model.statics import StaticSolver
+from tcawrist.model.statics import StaticSolver, static_symbolic
 from tcawrist.model.thermal import ThermalStep
 from tcawrist.model.wrist import WristModel
 
@@ -86,6 +89,67 @@ class OpenLoopThermal:
         return self.temperatures.copy()
 
 
+@cache
+def _ekf_update(n: int, i_s: int | None, i_m: int | None, i_b: int | None) -> ca.Function:
+    """:meth:`ThermalEkf.update` of one state layout as one compiled CasADi call.
+
+    The same arithmetic in the same order as the numpy code (predict with
+    :meth:`ThermalStep.step_scaled`'s law and derivatives, the static top view and its
+    Jacobian, the 2x2 innovation inverse, the Joseph update, the clamps); the constants
+    (conductances, thermal masses, ambient, step, noise matrices, model parameters) are
+    inputs, so one library serves every model of a layout.
+    ``(x, P, u, has_u, y, p, lam, cth, ta, h, Q, R) -> (x+, P+, innovation)``.
+    """
+    static = static_symbolic()
+    x, P = ca.SX.sym("x", n), ca.SX.sym("P", n, n)
+    u, has_u, yv = ca.SX.sym("u", 3), ca.SX.sym("has_u"), ca.SX.sym("y", 2)
+    par = ca.SX.sym("p", static.size1_in(1))
+    lam0, cth0 = ca.SX.sym("lam", 3), ca.SX.sym("cth", 3)
+    ta, h = ca.SX.sym("ta"), ca.SX.sym("h")
+    Q, R = ca.SX.sym("Q", n, n), ca.SX.sym("R", 2, 2)
+    s = x[i_s] if i_s is not None else 1.0
+    m = x[i_m] if i_m is not None else 1.0
+    lam, cth = s * lam0, m * cth0
+    a = ca.exp(-h * lam / cth)
+    dT = x[:3] - ta
+    ss = u / lam
+    nxt = ta + a * (dT - ss) + ss
+    d_s = (-(h * lam0 / cth) * a) * (dT - ss) - (1.0 - a) * ss / s
+    d_m = ((h * lam / (cth * m)) * a) * (dT - ss)
+    F = ca.SX.eye(n)
+    for i in range(3):
+        F[i, i] = ca.exp((-h * lam0[i] / cth0[i]) * (s / m))
+        if i_s is not None:
+            F[i, i_s] = d_s[i]
+        if i_m is not None:
+            F[i, i_m] = d_m[i]
+    x1 = ca.if_else(has_u > 0, ca.vertcat(nxt, x[3:]), x)
+    P1 = ca.if_else(has_u > 0, F @ P @ F.T + Q, P)
+    _, z, Cz = static(x1[:3], par)
+    C = ca.horzcat(Cz, ca.SX.zeros(2, n - 3))
+    if i_b is not None:
+        C[:, i_b:i_b + 2] = ca.SX.eye(2)
+        z = z + x1[i_b:i_b + 2]
+    y = ca.vertcat(yv[0] * ca.cos(yv[1]), yv[0] * ca.sin(yv[1]))
+    CP = C @ P1
+    S = CP @ C.T + R
+    det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+    S_inv = ca.vertcat(ca.horzcat(S[1, 1], -S[0, 1]), ca.horzcat(-S[1, 0], S[0, 0])) / det
+    K = (S_inv @ CP).T
+    innov = y - z
+    x2 = x1 + K @ innov
+    IKC = ca.SX.eye(n) - K @ C
+    P2 = IKC @ P1 @ IKC.T + K @ R @ K.T
+    x3 = ca.vertcat(ca.fmax(x2[:3], ta), x2[3:])
+    for i in (i_s, i_m):
+        if i is not None:
+            x3[i] = ca.fmin(ca.fmax(x3[i], 0.2), 5.0)
+    name = f"ekf_update_{n}_{i_s}_{i_m}_{i_b}".replace("None", "x")
+    f = ca.Function(name, [x, P, u, has_u, yv, par, lam0, cth0, ta, h, Q, R],
+                    [x3, P2, innov])
+    return compile_functions(f"tcawrist_{name}", [f])[name]
+
+
 class ThermalEkf:
     """Extended Kalman filter of the temperatures from the IMU pose.
 
@@ -129,6 +193,9 @@ class ThermalEkf:
         the two combinations a pose-only measurement observes (docs/robust_control.md).
     thermal_mass_std, thermal_mass_rate_std
         Initial std of ``m`` and its random walk (per sqrt(s)).
+    compiled
+        Run :meth:`update` as one compiled CasADi call (default; the same arithmetic as
+        the numpy code, which ``False`` runs: docs/nmpc.md, "Speed").
     """
 
     def __init__(self, model: WristModel, dt: float = 0.1, process_std_K: float = 0.05,
@@ -137,7 +204,7 @@ class ThermalEkf:
                  conductance_std: float = 0.3, conductance_rate_std: float = 0.002,
                  offset_std_deg: float = 3.0, offset_rate_std_deg: float = 0.002,
                  estimate_thermal_mass: bool = False, thermal_mass_std: float = 0.3,
-                 thermal_mass_rate_std: float = 0.002) -> None:
+                 thermal_mass_rate_std: float = 0.002, compiled: bool = True) -> None:
         if not (process_std_K > 0 and measurement_std_deg > 0 and initial_std_K > 0):
             raise ValueError("ThermalEkf: noise levels must be > 0")
         self.dt = float(dt)
@@ -171,6 +238,17 @@ class ThermalEkf:
         self._C = np.zeros((2, self._n))
         if self._ib is not None:
             self._C[:, self._ib:self._ib + 2] = np.eye(2)
+        # the update as one compiled call (the numpy code below is its reference); a
+        # subclass with its own prediction keeps the numpy path
+        self._compiled: BufferedFunction | None = None
+        if compiled and type(self)._predict is ThermalEkf._predict:
+            f = BufferedFunction(_ekf_update(self._n, self._is, self._im, self._ib))
+            ins = f.inputs
+            ins[5][:, 0] = self._static.model.p
+            ins[6][:, 0], ins[7][:, 0] = self.thermal.lam, self.thermal.c_th
+            ins[8][0, 0], ins[9][0, 0] = self.thermal.ambient, self.thermal.h
+            ins[10][...], ins[11][...] = self._Q, self._R
+            self._compiled = f
         self.reset()
 
     @property
@@ -243,6 +321,22 @@ class ThermalEkf:
     def update(self, u_sent: np.ndarray | None, measurement: tuple[float, float]
                ) -> np.ndarray:
         """Predict with the powers sent, then correct with the IMU reading."""
+        f = self._compiled
+        if f is not None:
+            ins = f.inputs
+            ins[0][:, 0] = self._x
+            ins[1][...] = self.covariance
+            if u_sent is None:
+                ins[3][0, 0] = 0.0
+            else:
+                ins[3][0, 0] = 1.0
+                ins[2][:, 0] = u_sent
+            ins[4][0, 0], ins[4][1, 0] = measurement[0], measurement[1]
+            f.evaluate()
+            self._x = f.outputs[0][:, 0].copy()
+            self.covariance = f.outputs[1].copy()
+            self.innovation = f.outputs[2][:, 0].copy()
+            return self._x[:3].copy()
         x, P = self._x, self.covariance
         if u_sent is not None:
             x, F = self._predict(x, np.asarray(u_sent, float))
