@@ -76,7 +76,13 @@ from scipy.optimize import minimize
 
 from tcawrist import params
 from tcawrist.control.base import Reference
-from tcawrist.control.nmpc import NmpcConfig, NmpcController, OcpSolution, QpSolver
+from tcawrist.control.nmpc import (
+    NmpcConfig,
+    NmpcController,
+    OcpSolution,
+    QpSolver,
+    make_estimator,
+)
 from tcawrist.control.nmpc_model import static_symbolic
 from tcawrist.model import WristModel
 from tcawrist.sim import SimulatedPlant
@@ -172,12 +178,6 @@ class NumpyCondensingController(NmpcController):
 
     def solve_ocp(self, T, U, ref, u_prev, bias, start) -> OcpSolution:  # noqa: D102
         return super().solve_ocp(T, U, ref, u_prev, bias, start)
-
-
-def with_numpy_ekf(ctl: NmpcController) -> NmpcController:
-    """``ctl`` with its estimator's numpy update instead of the compiled call."""
-    ctl.estimator._compiled = None  # noqa: SLF001 -- the reference path, for the benchmark
-    return ctl
 
 
 def reference(t: float) -> tuple[float, float]:
@@ -440,7 +440,8 @@ def main() -> None:
             ("ours (numpy condensing)", NumpyCondensingController(model, cfg), steps, True),
             ("ours (recording)", NmpcController(model, cfg, record_prediction=True), steps,
              True),
-            (PROPOSAL, with_numpy_ekf(NmpcController(model, cfg)), steps, True),
+            (PROPOSAL, NmpcController(model, cfg, estimator=make_estimator(
+                model, cfg, DT, compiled=False)), steps, True),
             ("ours (casadi DAQP)", NmpcController(model, variant(
                 qp_solver=QpSolver.CASADI_DAQP)), steps, True),
             ("ours (paper, open loop)", NmpcController(model, variant(

@@ -23,12 +23,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import time
 
 import numpy as np
 
-from tcawrist.analysis.fans import circle_frequency_limit_within_fans
+from tcawrist.analysis.fans import fan_bound
 from tcawrist.experiments.scenario import ControllerKind, Scenario
 from tcawrist.experiments.tracking import (
     LEAD_IN_S,
@@ -37,7 +36,6 @@ from tcawrist.experiments.tracking import (
     bandwidth_search,
     track_options,
 )
-from tcawrist.model import WristModel
 from tcawrist.params import FanParams, load
 
 CONTROLLERS = (ControllerKind.PID_TUNED, ControllerKind.NMPC_ADAPTIVE,
@@ -46,14 +44,10 @@ SPEEDUPS = (1.0, 2.0, 3.0)
 
 
 def bounds(p, rel_tol: float) -> dict[str, float]:
-    """The audit's limits (Hz) of the 15° circle within 3°."""
-    m = WristModel(p)
-    th, tol = math.radians(15.0), math.radians(3.0)
-    g = p.fan.max_gain
-    return {"passive_Hz": circle_frequency_limit_within_fans(m, th, tol, 0.0, rel_tol=rel_tol),
-            "fans_Hz": circle_frequency_limit_within_fans(m, th, tol, g, rel_tol=rel_tol),
-            "instant_cooling_Hz": circle_frequency_limit_within_fans(m, th, tol, math.inf,
-                                                                     rel_tol=rel_tol)}
+    """The audit's limits (Hz) of the 15° circle within 3° (:func:`fan_bound`)."""
+    rep = fan_bound(p, target_Hz=None, rel_tol=rel_tol)
+    return {"passive_Hz": rep.passive_limit_Hz, "fans_Hz": rep.fan_limit_Hz,
+            "instant_cooling_Hz": rep.limit_instant_cooling_Hz}
 
 
 def tracking(p, kind: ControllerKind, name: str, speedup: float) -> dict[str, float]:

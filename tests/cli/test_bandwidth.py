@@ -55,14 +55,9 @@ def test_bad_options_are_one_line_and_write_nothing(tmp_path: Path, argv: list[s
 
 
 def test_fans_need_a_fan_section_or_a_gain(tmp_path: Path) -> None:
-    kinds = [k for k in ControllerKind if not is_fan_kind(k)]
-    has_variant = any(_variant_or_none(k) is not None for k in kinds)
     r = runner.invoke(app, ["bandwidth", "--fans", "--controller", "pid-tuned",
                             "--json", str(tmp_path / "b.json")])
-    if has_variant and _variant_or_none(ControllerKind.PID_TUNED) is not None:
-        _one_line_error(r, "--fans", "no [fan] section", "--fan-gain")
-    else:
-        _one_line_error(r, "--fans", "no fan variant")
+    _one_line_error(r, "--fans", "no [fan] section", "--fan-gain")
     assert list(tmp_path.iterdir()) == []
 
 

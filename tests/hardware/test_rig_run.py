@@ -231,7 +231,6 @@ def test_stale_imu_ends_the_run_with_zero_power(tmp_path: Path) -> None:
     assert [e for e in trace(tr) if "rx" in e][-1]["rx"] == "STOP"
 
 
-@pytest.mark.slow
 def test_emulator_killed_mid_run(tmp_path: Path) -> None:
     res, log_path, tr = rig_run(tmp_path, 10.0, "--die-after", "4", reconnect_s=0.5)
     assert not res.completed
@@ -248,7 +247,6 @@ def test_emulator_killed_mid_run(tmp_path: Path) -> None:
     assert [e.get("event") for e in trace(tr)][-2:] == ["die", "exit"]
 
 
-@pytest.mark.slow
 def test_unplug_and_replug_reconnects_and_continues(tmp_path: Path) -> None:
     sym = str(tmp_path / "ttyRIG")
     res, log_path, tr = rig_run(tmp_path, 10.0, "--link", sym, "--replug-after", "4",

@@ -91,3 +91,9 @@ def test_log_columns_name_fans_only_where_there_are_fans() -> None:
     assert [c for c in cols if c.endswith("_est_C")] == ["T1_est_C", "T2_est_C", "T3_est_C"]
     assert "T4_C" not in cols and cols[-1] == "x"
     assert [name for name, _ in COLUMNS][-3:] == ["P1_W", "P2_W", "P3_W"]
+
+
+@pytest.mark.parametrize("duty", [0.0, -0.5, 1.5, float("nan")])
+def test_a_largest_fan_duty_outside_0_1_is_refused(fan_model: WristModel, duty: float) -> None:
+    with pytest.raises(ValueError, match=r"max_fan_duty must be in \(0, 1\]"):
+        SimulatedPlant(fan_model, method="rk4", max_fan_duty=duty)

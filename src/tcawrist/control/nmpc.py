@@ -78,17 +78,20 @@ class SolveTimeoutError(RuntimeError):
     """The solve ran past ``NmpcConfig.timeout_s``."""
 
 
-def make_estimator(model: WristModel, config: NmpcConfig, dt: float) -> TemperatureEstimator:
-    """The temperature estimator that ``config.estimator`` names."""
+def make_estimator(model: WristModel, config: NmpcConfig, dt: float, *,
+                   compiled: bool = True) -> TemperatureEstimator:
+    """The temperature estimator that ``config.estimator`` names (``compiled``: the EKF's
+    update as one compiled call, else its numpy reference)."""
     if config.estimator is EstimatorKind.EKF:
         return ThermalEkf(model, dt, process_std_K=config.ekf_process_std_K,
-                          measurement_std_deg=config.ekf_measurement_std_deg)
+                          measurement_std_deg=config.ekf_measurement_std_deg,
+                          compiled=compiled)
     if config.estimator is EstimatorKind.ADAPTIVE:
         return ThermalEkf(model, dt, process_std_K=config.ekf_process_std_K,
                           measurement_std_deg=config.ekf_measurement_std_deg,
                           estimate_thermal_mass=True, conductance_std=0.35,
                           thermal_mass_std=0.35, conductance_rate_std=0.004,
-                          thermal_mass_rate_std=0.004)
+                          thermal_mass_rate_std=0.004, compiled=compiled)
     return OpenLoopThermal(model, dt)
 
 
@@ -194,12 +197,15 @@ class NmpcController:
         """
         if self.config.estimator is not EstimatorKind.ADAPTIVE:
             return None
-        bound = getattr(self.estimator, "time_scale_bound", None)
-        return None if bound is None else bound()
+        if self._time_bound is None:  # once per estimate (the step and the loop share it)
+            bound = getattr(self.estimator, "time_scale_bound", None)
+            self._time_bound = None if bound is None else bound()
+        return self._time_bound
 
     def seed_temperatures(self, temperatures: np.ndarray) -> None:
         """Start the temperature estimate from ``temperatures`` (°C), e.g. a hot rig."""
         self.estimator.reset(np.asarray(temperatures, float))
+        self._time_bound = None
 
     def __repr__(self) -> str:
         c = self.config
@@ -210,6 +216,7 @@ class NmpcController:
     def reset(self) -> None:
         """Forget the plan, the estimates and the last input."""
         self.estimator.reset()
+        self._time_bound: float | None = None
         if self.ocp.set_thermal_scales(1.0, 1.0):
             self.qp.set_constant(self.ocp.G, self._lbx, self._ubx)
         self.ocp.set_guard_scale(self.config.guard_conductance_scale)
@@ -299,6 +306,7 @@ class NmpcController:
         else:
             ref = self._reference(reference)
         T = self.estimator.update(self._u_sent, measurement)
+        self._time_bound = None  # a new estimate: its bound is computed once, when asked
         if cfg.estimator is EstimatorKind.ADAPTIVE:
             if self.ocp.set_thermal_scales(self.estimator.conductance_scale,
                                            self.estimator.thermal_mass_scale):

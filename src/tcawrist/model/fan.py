@@ -219,11 +219,6 @@ class FanModel:
         """``1 + g_max``: the nominal conductance multiplier at full speed."""
         return 1.0 + self.max_gain
 
-    def speed_mean(self, s: Any, v: Any, h: float) -> np.ndarray:
-        """Mean speed over a step ``h`` from ``s`` under the duty ``v`` (see
-        :meth:`speed_step`)."""
-        return self.speed_step(s, v, h)[1]
-
 
 @dataclass(frozen=True)
 class FanThermalRun:

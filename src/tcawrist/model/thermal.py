@@ -139,17 +139,7 @@ class ThermalStep:
         T_next, dT_ds_lam, dT_ds_cth : ndarray (n,)
             Temperatures (°C) and their sensitivities (K per unit of scale).
         """
-        lam, cth = s_lam * self.lam, s_cth * self.c_th
-        a = np.exp(-self.h * lam / cth)
-        dT = np.asarray(T, float) - self.ambient
-        P = np.asarray(P, float)
-        ss = P / lam  # steady rise under P
-        nxt = self.ambient + a * (dT - ss) + ss
-        da_dl = -(self.h * self.lam / cth) * a
-        da_dc = (self.h * lam / (cth * s_cth)) * a
-        d_lam = da_dl * (dT - ss) - (1.0 - a) * ss / s_lam
-        d_cth = da_dc * (dT - ss)
-        return nxt, d_lam, d_cth
+        return self.step_scaled_with(T, P, s_lam, s_cth, 1.0)
 
     def step_scaled_with(self, T: Any, P: Any, s_lam: float, s_cth: float, multiplier: Any
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -122,6 +122,6 @@ def simulate(model_or_plant: WristModel | SimulatedPlant, inputs: Inputs, durati
             "dt_s": dt}
     if not nf:
         return SimResult(t, X, Uall, meta)
-    duty = np.clip(Uall[:, 3:], 0.0, 1.0)
+    duty = Uall[:, 3:].copy()  # in [0, 1]: sample_inputs refuses any other duty
     speed = X[:, 7:] if X.shape[1] > 7 else duty
     return SimResult(t, X[:, :7], Uall[:, :3], meta, duty, speed)
