@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from tcawrist import params
 from tcawrist.cli.main import app
-from tcawrist.experiments.fans import FanVariantError, fan_variant, is_fan_kind
+from tcawrist.experiments.fans import fan_variant, is_fan_kind
 from tcawrist.experiments.scenario import ControllerKind
 from tcawrist.experiments.tracking import bandwidth_trials_bound
 
@@ -61,27 +61,15 @@ def test_fans_need_a_fan_section_or_a_gain(tmp_path: Path) -> None:
     assert list(tmp_path.iterdir()) == []
 
 
-def _variant_or_none(kind: ControllerKind) -> ControllerKind | None:
-    try:
-        return fan_variant(kind)
-    except FanVariantError:
-        return None
-
-
 def test_fan_variant_of_every_kind() -> None:
-    """A fan variant drives fans and is of the same family; a kind without one says which
-    controllers do."""
-    names = {k.value for k in ControllerKind}
+    """Every controller has a fan variant: itself if it drives fans, else one that does, of
+    the same family."""
     for kind in ControllerKind:
-        v = _variant_or_none(kind)
+        v = fan_variant(kind)
         if is_fan_kind(kind):
             assert v is kind
-        elif v is not None:
-            assert is_fan_kind(v) and v.family == kind.family
         else:
-            with pytest.raises(FanVariantError, match="no fan variant"):
-                fan_variant(kind)
-            assert not {f"{kind.value}-fans", f"{kind.family}-fans"} & names
+            assert is_fan_kind(v) and v.family == kind.family and v is not kind
 
 
 def test_trial_bound_counts_the_bisection() -> None:

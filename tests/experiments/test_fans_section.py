@@ -17,9 +17,6 @@ from tcawrist.experiments.scenario import ControllerKind
 from tcawrist.experiments.tasks import ClosedLoopData
 from tcawrist.params import FanParams
 
-needs_fans = pytest.mark.skipif(not fx.fans_available(),
-                                reason="no controller drives fans in this version")
-
 
 def _data() -> ClosedLoopData:
     z = np.zeros(3)
@@ -124,7 +121,6 @@ def test_results_collect_the_section_and_keep_it_out_of_results_json() -> None:
     assert res.fans.to_json()["tracking"]["pid/fans/circle/x3"]["fan_J_per_cycle"] == 5.0
 
 
-@needs_fans
 def test_the_plan_holds_a_small_quick_section() -> None:
     quick = [t for t in plan(True) if isinstance(t, fx.FAN_TASK_TYPES)]
     full = [t for t in plan(False) if isinstance(t, fx.FAN_TASK_TYPES)]
@@ -133,7 +129,6 @@ def test_the_plan_holds_a_small_quick_section() -> None:
     assert {fx.fan_variant(k).drives_fans for k in fx.FAN_CONTROLLERS.values()} == {True}
 
 
-@needs_fans
 def test_fans_let_the_pid_follow_the_circle_three_times_faster() -> None:
     """One real run of each cooling (the tuned PID, circle at 3x the paper's speed): with the
     fans the largest error falls by more than a third, the fans draw energy and the true

@@ -17,6 +17,8 @@ from typing import Annotated, Any
 
 import typer
 
+from tcawrist.cli.track import TWIN_OF_MODEL, load_params_option
+
 __all__ = ["register", "AMPLITUDE_RANGE_DEG", "FREQUENCY_RANGE_HZ", "PRECISION_RANGE"]
 
 #: Accepted circle sizes (deg): the audit's range.
@@ -26,22 +28,9 @@ AMPLITUDE_RANGE_DEG = (0.0, 60.0)
 FREQUENCY_RANGE_HZ = (1e-3, 1.0)
 #: Accepted relative precision of the bisection (the bracket ``f_hi / f_lo - 1`` it stops at).
 PRECISION_RANGE = (0.005, 0.5)
-#: ``--plant`` value meaning "the digital twin of the controller's model".
-TWIN_OF_MODEL = "twin-of-model"
-
-
 def _fail(msg: str) -> None:
     typer.secho(f"error: {msg}", fg=typer.colors.RED, err=True)
     raise typer.Exit(2)
-
-
-def _load(name: str, option: str) -> Any:
-    from tcawrist import params
-
-    try:
-        return params.load(name)
-    except params.ParameterError as exc:
-        _fail(f"{option}: {exc}")
 
 
 def _hz(f: float | None) -> str:
@@ -159,8 +148,8 @@ def register(app: typer.Typer) -> None:
                 check_outputs([(json_out, "--json")], overwrite=overwrite, inputs=inputs)
             except OutputError as exc:
                 _fail(str(exc))
-        mp = _load(model, "--model")
-        pp = None if plant == TWIN_OF_MODEL else _load(plant, "--plant")
+        mp = load_params_option(model, "--model")
+        pp = None if plant == TWIN_OF_MODEL else load_params_option(plant, "--plant")
         if fans:
             if gain is None:
                 for opt, s in (("--model", mp), ("--plant", pp)):

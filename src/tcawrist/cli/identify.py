@@ -14,6 +14,7 @@ place only when all three are complete, so an error leaves none of them behind.
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -331,9 +332,7 @@ def identify_fans_command(log: Path, params: str, names: Sequence[str], pose: st
     try:
         pose_src = PoseSource.parse(pose)
         start = pmod.load(params)
-    except pmod.ParameterError as exc:
-        _fail(str(exc))
-    except ValueError as exc:
+    except ValueError as exc:  # ParameterError is one
         _fail(str(exc))
     try:
         data = read_fan_log(log, pose_src)
@@ -353,7 +352,7 @@ def identify_fans_command(log: Path, params: str, names: Sequence[str], pose: st
     if res.method == "temperatures":
         labels, unit, scale = ["T1", "T2", "T3"], "°C", 1.0
     else:
-        labels, unit, scale = ["θ cos φ", "θ sin φ"], "°", 57.29577951308232
+        labels, unit, scale = ["θ cos φ", "θ sin φ"], "°", math.degrees(1.0)
     with Staged([out, report, plot], overwrite=overwrite) as st:
         st.path(out).write_text(pmod.to_toml(fitted), encoding="utf-8")
         pmod.load(st.path(out))  # the file must read back

@@ -62,7 +62,9 @@ def _fail(msg: str) -> None:
     raise typer.Exit(2)
 
 
-def _load_params(name: str, option: str) -> Any:
+def load_params_option(name: str, option: str) -> Any:
+    """The parameter set named by a CLI option (preset or TOML file); a one-line error
+    naming ``option`` if it cannot be read."""
     from tcawrist import params
 
     try:
@@ -205,8 +207,8 @@ def register(app: typer.Typer) -> None:
         base: dict[str, float] = {}
         if sizes != "reference" and trajectory in TRACK_SIZES[sizes]:
             base = dict(track_options(sizes, trajectory))
-        mp0 = _load_params(model, "--model")
-        pp0 = None if plant == TWIN_OF_MODEL else _load_params(plant, "--plant")
+        mp0 = load_params_option(model, "--model")
+        pp0 = None if plant == TWIN_OF_MODEL else load_params_option(plant, "--plant")
         try:
             scenario = Scenario(
                 model=mp0, plant=pp0, controller=kind, trajectory=trajectory,

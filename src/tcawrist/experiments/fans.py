@@ -81,10 +81,8 @@ def fan_variant(kind: ControllerKind) -> ControllerKind:
         except ValueError:
             continue
     fan_kinds = [k.value for k in ControllerKind if is_fan_kind(k)]
-    raise FanVariantError(
-        f"controller '{kind.value}' has no fan variant; "
-        + (f"the controllers that drive fans are {', '.join(fan_kinds)}" if fan_kinds else
-           "no controller drives fans in this version"))
+    raise FanVariantError(f"controller '{kind.value}' has no fan variant; the controllers "
+                          f"that drive fans are {', '.join(fan_kinds)}")
 
 
 def with_fans(p: WristParams, max_gain: float | None = None) -> WristParams:
@@ -366,27 +364,15 @@ FanTask = FanBoundTask | FanBandwidthTask | FanTrackTask
 FanResult = FanBoundResult | FanBandwidthResult | FanTrackResult
 
 
-def fans_available() -> bool:
-    """Whether every controller of :data:`FAN_CONTROLLERS` has a fan variant."""
-    try:
-        for kind in FAN_CONTROLLERS.values():
-            fan_variant(kind)
-    except FanVariantError:
-        return False
-    return True
-
-
 def plan_fans(preset: str, quick: bool = False, max_gain: float | None = FAN_GAIN
               ) -> tuple[FanTask, ...]:
-    """The section's tasks, longest first; none where a controller has no fan variant.
+    """The section's tasks, longest first.
 
     ``quick``: the NMPC's bandwidth only (25 % bracket), the circle only at the paper's
     period and 3x faster, no search of the gain for 0.12 Hz. Every tracking run has two
     cycles, the metrics over the second (the LP bound is that of the periodic regime; a
     first cycle after the hold starts from the hold's temperatures and can beat it).
     """
-    if not fans_available():
-        return ()
     labels = ("nmpc",) if quick else tuple(FAN_CONTROLLERS)
     tasks: list[FanTask] = [FanBandwidthTask(preset, lab, fans, max_gain,
                                              0.25 if quick else 0.05)
