@@ -231,3 +231,28 @@ def test_firmware_without_fan_support_is_named() -> None:
 
     with pytest.raises(FirmwareMismatchError, match=r"firmware 0\.2\.0: it has no fan support"):
         link._configure(rep)  # noqa: SLF001
+
+
+def test_skipped_periods_advance_the_hosts_copy_of_the_device_bound() -> None:
+    """A host that wakes up late: the last command held for every skipped period, so the
+    host's copy of the firmware's thermal bound advances once per skipped period (else it
+    runs colder than the device's and the host would ask for what the device cuts)."""
+    from types import SimpleNamespace
+
+    from tcawrist.hardware.rig import RigPlant
+
+    plant = object.__new__(RigPlant)  # wait_next alone, without a link
+    calls: list[np.ndarray] = []
+    plant.period_wall = plant.dt = 0.01
+    plant._t0 = time.monotonic() - 10.5 * plant.period_wall  # ten periods behind
+    plant.k, plant.deadline_misses, plant.spin_s = 0, 0, 1e-3
+    plant.bound = SimpleNamespace(advance=lambda u: calls.append(np.array(u)))
+    plant.commanded_W = np.array([1.0, 2.0, 3.0])
+    plant.periods, plant.lates, plant._prev_wake = [], [], time.monotonic()
+    plant.link = SimpleNamespace(lost=None)
+    plant._update_fans = lambda: None
+    plant._pose_now = lambda: np.zeros(2)
+    plant.wait_next()
+    assert plant.deadline_misses >= 9
+    assert len(calls) == plant.deadline_misses
+    assert all(np.array_equal(c, [1.0, 2.0, 3.0]) for c in calls)
