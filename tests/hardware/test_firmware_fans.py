@@ -144,3 +144,21 @@ def test_simavr_fans_pwm_tach_and_fans_on_when_the_host_is_lost() -> None:
     # CONFIGURE(0) returns the timer to 1 kHz heater PWM: channel 3 is a heater again
     assert timers[1680]["ch3-5"] == (1000, HEATER_CLK)
     assert run.probes[1720][3] == 800
+
+
+@pytest.mark.firmware
+@needs_sim
+def test_simavr_a_fan_timer_holds_its_other_channels_at_zero() -> None:
+    """One fan on channel 3 takes Timer 3 to 25 kHz: channels 4 and 5 share that timer and
+    are no heaters while it does, whatever SET_POWERS asks (a TCA there would get no hard
+    cap and no thermal bound)."""
+    script = [
+        send(20, p.Hello(seq=1)),
+        send(40, p.Configure(fan_mask=0x0008, n_imus=1, seq=2)),
+        send(60, p.SetPowers(duties=(FULL,) * 6, seq=3)),
+        "probe 90",
+        "end 120",
+    ]
+    run = run_sim(script, "fan_timer_mates")
+    assert run.probes[90][:3] == [800, 800, 800]  # Timer 4 heaters: full on
+    assert run.probes[90][4:6] == [0, 0]  # Timer 3's other channels: held off
