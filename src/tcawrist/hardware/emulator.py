@@ -499,7 +499,7 @@ class Emulator:
             self.fan_rpm = [int(round(min(float(m), 1.0) * self.cfg.fan_max_rpm)) for m in mean]
             self._speed_sum[:] = 0.0
             self._speed_ticks = 0
-        return self.fan.multiplier(self.fan.channels(s_mean))
+        return self.fan.fan_multiplier(s_mean)  # the one law, the coupling included
 
     def _fan_telemetry(self, now_ms: int) -> proto.FanTelemetry:
         fw = self.fw

@@ -141,17 +141,6 @@ class FanModel:
         """``g_max k_i`` (3,): each TCA's gain with every fan at full speed."""
         return self.max_gain * np.asarray(self.gain_scale, float)
 
-    def channels(self, v: Any) -> np.ndarray:
-        """Per-channel values (..., 3) of fan quantities given per fan (..., ``count``) or
-        as a scalar: the fan of each TCA (one per TCA) or the shared fan, no coupling."""
-        arr = np.asarray(v, float)
-        if arr.ndim == 0:
-            return np.full(N_CHANNELS, float(arr))
-        if arr.shape[-1] == self.count:
-            return np.repeat(arr, N_CHANNELS, axis=-1) if self.count == 1 else arr.copy()
-        raise ValueError(f"FanModel: expected {self.count} fan value(s) per step, got shape "
-                         f"{arr.shape}")
-
     def gain(self, s: Any) -> np.ndarray:
         """``g_i = g_max k_i G(s_i)`` (dimensionless) at per-channel speeds ``s`` (..., 3),
         or ``g_max G(s)`` of a scalar, clipped to [0, 1] (:func:`shape`: ``s^m`` above
@@ -180,11 +169,6 @@ class FanModel:
         """``1 + g_i`` (..., 3) of fan speeds given per fan (:meth:`fan_gain`); exactly 1.0
         with every fan at rest."""
         return 1.0 + self.fan_gain(s)
-
-    def multiplier(self, s: Any) -> np.ndarray:
-        """Conductance multiplier ``1 + g`` at per-channel speeds ``s`` (:meth:`gain`);
-        exactly 1.0 at ``s = 0``."""
-        return 1.0 + self.gain(s)
 
     def conductance(self, lam0: Any, s: Any) -> np.ndarray:
         """``lambda = lambda_0 (1 + g)`` (W/K) per channel; ``s`` per fan or a scalar
