@@ -26,6 +26,8 @@ def fans_toml(tmp_path):
      "error: --trajectory: an arm follows one of square"),
     (["rig", "run", "--port", "/dev/null", "--arm", "arm3", "--trajectory", "circle", "-o",
       "radius_mm=-1"], "error: --option: circle: option radius_mm=-1 is out of range"),
+    (["rig", "run", "--port", "/dev/null", "--model", "nope.toml"],
+     "error: --model: nope.toml: no such parameter file"),
     (["arm", "track", "--trajectory", "circle", "-o", "radius_mm=-1"],
      "error: --option: circle: option radius_mm=-1 is out of range"),
 ])

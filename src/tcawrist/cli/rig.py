@@ -143,19 +143,14 @@ def parse_fan_duty(text: str, count: int) -> tuple[float, ...]:
     return tuple(v)
 
 
-def _link_config(params_name: str, channels: str, duty_cap: float, boot_wait: float,
+def _link_config(p: Any, channels: str, duty_cap: float, boot_wait: float,
                  fan_channels: tuple[int, ...] = ()) -> Any:
-    from tcawrist import params
+    """The link configuration of a wrist rig with parameter set ``p``."""
     from tcawrist.hardware.link import LinkConfig
 
     try:
-        p = params.load(params_name)
-    except params.ParameterError as exc:
-        _fail(f"--params: {exc}")
-    try:
-        return p, LinkConfig.from_params(p, channels=parse_channels(channels),
-                                         duty_cap=duty_cap, boot_wait_s=boot_wait,
-                                         fan_channels=fan_channels)
+        return LinkConfig.from_params(p, channels=parse_channels(channels), duty_cap=duty_cap,
+                                      boot_wait_s=boot_wait, fan_channels=fan_channels)
     except ValueError as exc:
         _fail(str(exc))
 
@@ -176,17 +171,13 @@ def _load_rig_arm(text: str) -> Any:
     return a
 
 
-def _rig_fans(model: str, fan_channels: str | None, fan_duty: str | None, tach: bool
-              ) -> tuple[tuple[int, ...], Any]:
+def _rig_fans(model: str, fan: Any, fan_channels: str | None, fan_duty: str | None,
+              tach: bool) -> tuple[tuple[int, ...], Any]:
     """The fans of ``rig run``: their channels and :class:`FanOptions` (none without a
-    ``[fan]`` section in ``--model``): inputs of the loop, or held at ``--fan-duty``."""
-    from tcawrist import params
+    ``[fan]`` section, ``fan``, in ``--model``): inputs of the loop, or held at
+    ``--fan-duty``."""
     from tcawrist.hardware.rig import FanOptions
 
-    try:
-        fan = params.load(model).fan
-    except params.ParameterError:
-        return (), None  # reported by _link_config with its own message
     if fan is None:
         if fan_channels is not None or fan_duty is not None or not tach:
             _fail(f"--fan-channels/--fan-duty/--no-fan-tach: --model {model} has no [fan] "
@@ -467,7 +458,10 @@ def make_app() -> typer.Typer:
             except ValueError as exc:
                 _fail(str(exc))
         else:
-            _, cfg = _link_config(params, channels, 0.8, boot_wait)
+            from tcawrist.cli.track import load_params_option
+
+            cfg = _link_config(load_params_option(params, "--params"), channels, 0.8,
+                               boot_wait)
         _in("--probe-power", probe_power, 0.0, float(min(cfg.max_power_W) * 0.8),
             " W (0 to the capped P_max)")
         imu = None
@@ -787,8 +781,11 @@ def make_app() -> typer.Typer:
             guard = ArmThermalGuard(a, dt)
             model_name, t_max = a.name, guard.t_max
         else:
-            fan_chans, fan_opts = _rig_fans(model, fan_channels, fan_duty, fan_tach)
-            mp, cfg = _link_config(model, channels, duty_cap, boot_wait, fan_chans)
+            from tcawrist.cli.track import load_params_option
+
+            mp = load_params_option(model, "--model")
+            fan_chans, fan_opts = _rig_fans(model, mp.fan, fan_channels, fan_duty, fan_tach)
+            cfg = _link_config(mp, channels, duty_cap, boot_wait, fan_chans)
             if cal is None:
                 console.print("[yellow]warning[/]: no --calibration: the IMU's raw "
                               "orientation is taken as the straight pose")
