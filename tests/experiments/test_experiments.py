@@ -62,6 +62,7 @@ def test_min_error_is_zero_below_the_exact_limit(calibrated: params.WristParams)
     assert 0 < e1 < e2
 
 
+@pytest.mark.slow
 def test_closed_loop_bandwidth_never_beats_physics() -> None:
     """The PID's tracked bandwidth is below the audit's limit for the same tolerance."""
     mini = params.load("mini")

@@ -330,6 +330,7 @@ def test_runlog_is_crash_safe(tmp_path: Path) -> None:
     assert p.read_bytes() == before
 
 
+@pytest.mark.slow
 def test_cli_run_and_calibrate_against_the_emulator(tmp_path: Path) -> None:
     from typer.testing import CliRunner
 

@@ -266,6 +266,7 @@ def test_kinetic_energy_of_the_chain_from_finite_differences_of_the_frames() -> 
 ENERGY_DRIFT_J = 1e-8
 
 
+@pytest.mark.slow
 def test_energy_conserved_without_damping_or_input(arm3: ArmParams) -> None:
     mods = [m.__class__(m.wrist.replace(tca={"damping_N_s_per_m": 0.0}), m.source,
                         m.base_mass_kg, m.mounted_mass_kg, m.tca_mass_kg)

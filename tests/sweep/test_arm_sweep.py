@@ -259,6 +259,7 @@ high = 0.2
 """
 
 
+@pytest.mark.slow
 def test_a_small_arm_sweep_end_to_end(tmp_path: Path) -> None:
     """Run, resume (nothing to run), one case alone (the same row) and the report."""
     spec = tmp_path / "arm.toml"
