@@ -332,8 +332,8 @@ def _module_refs(v: Any, shape: tuple[int, ...]) -> np.ndarray:
     """Reference angles as ``shape``: (rows,) for one module, (rows, n) for several (a
     one-module reference, shape (rows,), drives every module alike)."""
     a = np.asarray(v, float)
-    if len(shape) == 1 or a.ndim == len(shape):
-        return a.reshape(shape)
+    if len(shape) == 1 or a.ndim == len(shape) or a.size == math.prod(shape):
+        return a.reshape(shape)  # (n,) of one time (a row past the planned ones) included
     return np.broadcast_to(a.reshape(-1, 1), shape)
 
 
