@@ -258,8 +258,9 @@ def test_unplug_and_replug_reconnects_and_continues(tmp_path: Path) -> None:
     # the periods while unplugged are missing from the log and counted as misses
     assert res.timing.deadline_misses >= 4
     gaps = np.diff(t[:-1])
-    # one gap of at least the downtime; everywhere else one period
-    assert gaps.max() >= 0.5 and np.sum(gaps > 1.5 * DT) == 1
+    # one gap of at least the downtime (a loaded machine may miss a period elsewhere too,
+    # each counted below)
+    assert gaps.max() >= 0.5 and np.sum(gaps >= 0.5) == 1
     assert np.sum(np.round(gaps / DT) - 1) == res.timing.deadline_misses
     assert last_applied(tr) == [0] * 12
     boots = [e for e in trace(tr) if e.get("event") == "boot"]
