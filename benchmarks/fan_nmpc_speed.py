@@ -10,13 +10,15 @@ passive controller: its fans stay off). Controllers:
 * ``nmpc-fans``: heaters and three fans (0.41 s grid, p = 30, N = 10: a QP of 60
   variables with 90 linearised guard rows, rebuilt every step);
 * ``nmpc-fans (shared)``: one shared fan (QP of 40 variables);
-* ``nmpc-fans (numpy chains)``: ``nmpc-fans`` with its two bilinear predictions and their
-  Jacobians in numpy (``fan_nmpc._Chain``) instead of one compiled CasADi call each
-  (``fan_nmpc._CompiledChain``, the controller's default): the same plans (tested), the
-  step before and after side by side, with the ratio of medians to ``nmpc-fans``.
+* ``nmpc-fans (numpy reference)``: ``nmpc-fans`` with ``compiled=False``: the QP built in
+  numpy around the two bilinear chains (``FanNmpcController._qp``, ``fan_nmpc._Chain``) and
+  the estimator's numpy update, instead of the one compiled call per step
+  (``fan_ocp.fan_step_function``) and the compiled estimator update (the default): the
+  same plans (tested), side by side, with the ratio of medians to ``nmpc-fans``.
 
 ``--profile`` adds where the time of the fan NMPC's step goes (per-step medians of the
-estimator, building the QP (prediction, condensing, pose map), the QP solve and the rest).
+estimator, building the QP (the one call and the Hessian product), the QP solve and the
+rest).
 
 Usage::
 
@@ -53,27 +55,13 @@ def stats(times_s: np.ndarray) -> dict[str, float]:
             "p99": float(np.percentile(ms, 99)), "max": float(np.max(ms))}
 
 
-class NumpyChain:
-    """``_CompiledChain.run``'s interface on the numpy chain (the step before compiling)."""
-
-    def __init__(self, ctrl: object, chain: object) -> None:
-        self.ctrl, self.chain = ctrl, chain
-
-    def run(self, lam, cth, T0, g0, U):  # noqa: ANN001, ANN201
-        c = self.ctrl
-        N, nf = c.N, c.nf
-        Um = np.column_stack([U[:3 * N].reshape(N, 3), U[3 * N:].reshape(N, nf)])
-        T, KP, KW = self.chain.run(lam, cth, T0, g0, c.E1 @ Um[:, :3], c.E1 @ Um[:, 3:])
-        return T, c._jacobian(KP, KW).reshape(3 * c.p, c.n)
-
-
-def numpy_chain_run(sc: Scenario):  # noqa: ANN201
-    """The closed loop of ``sc`` with the fan NMPC's chains in numpy."""
+def reference_run(sc: Scenario):  # noqa: ANN201
+    """The closed loop of ``sc`` with the fan NMPC's numpy reference (``compiled=False``)."""
+    from tcawrist.control.fan_nmpc import FanNmpcController
     from tcawrist.control.loop import run_closed_loop
 
     ctrl, plant, ref, x0 = sc.build()
-    ctrl._model_fn = NumpyChain(ctrl, ctrl._model_chain)
-    ctrl._guard_fn = NumpyChain(ctrl, ctrl._guard_chain)
+    ctrl = FanNmpcController(ctrl.model, ctrl.config, ctrl.dt, compiled=False)
     return run_closed_loop(ctrl, plant, ref, sc.run_duration_s, x0=x0)
 
 
@@ -96,7 +84,7 @@ def profile(sc: Scenario) -> dict[str, float]:
         setattr(obj, name, wrapper)
 
     timed(ctrl.estimator, "update", "estimator")
-    timed(ctrl, "_qp", "build QP")
+    timed(ctrl, "_step_qp", "build QP")
     timed(ctrl.qp, "solve", "QP solve")
     res = run_closed_loop(ctrl, plant, ref, sc.run_duration_s, x0=x0)
     total = res.solve_time_s[:-1]
@@ -125,9 +113,9 @@ def main() -> None:
         err = np.degrees(res.metrics_from(30.0 + 1 / a.freq).topview_me)
         rows.append((name, len(res.t) - 1, s, err))
     sc = scenario("nmpc-fans", a.gain, a.freq)
-    numpy_chain_run(sc)  # warm-up
-    res = numpy_chain_run(sc)
-    rows.append(("nmpc-fans (numpy chains)", len(res.t) - 1, stats(res.solve_time_s[:-1]),
+    reference_run(sc)  # warm-up
+    res = reference_run(sc)
+    rows.append(("nmpc-fans (numpy reference)", len(res.t) - 1, stats(res.solve_time_s[:-1]),
                  np.degrees(res.metrics_from(30.0 + 1 / a.freq).topview_me)))
     base = rows[0][2]["median"]
     print(f"calibrated twin with fans (g_max = {a.gain:g}), 15 deg circle at {a.freq:g} Hz")
@@ -137,7 +125,7 @@ def main() -> None:
     for name, n, s, err in rows:
         print(f"| {name} | {n} | {s['median']:.3f} | {s['p95']:.3f} | {s['p99']:.3f} | "
               f"{s['max']:.3f} | {s['median'] / base:.2f} | {err:.2f} |")
-    print(f"numpy chains / compiled chains (nmpc-fans), median: "
+    print(f"numpy reference / one call (nmpc-fans), median: "
           f"{rows[3][2]['median'] / rows[1][2]['median']:.2f}, p99: "
           f"{rows[3][2]['p99'] / rows[1][2]['p99']:.2f}")
     print("targets (the wrist NMPC's): median <= 0.15 ms, p99 <= 1 ms")

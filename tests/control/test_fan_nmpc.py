@@ -16,7 +16,7 @@ from tcawrist.experiments.scenario import Scenario
 from tcawrist.interfaces import PlantSpec
 from tcawrist.model import WristModel
 from tcawrist.model.thermal import ThermalStep
-from tcawrist.params import FanParams, FanPlacement
+from tcawrist.params import FanParams
 from tcawrist.sim import SimulatedPlant
 
 
@@ -75,30 +75,6 @@ def test_bilinear_prediction_is_exact_and_its_jacobian_is_right(
         d[i] = eps
         fd = (predict(x + d)[0] - predict(x - d)[0]).ravel() / (2 * eps)
         np.testing.assert_allclose(J[:, i], fd, rtol=1e-5, atol=1e-6)
-
-
-@pytest.mark.parametrize("fan", [FanParams(max_gain=1.5, neighbour_fraction=0.05),
-                                 FanParams(max_gain=0.7, placement=FanPlacement.SHARED)],
-                         ids=["per-tca-coupled", "shared"])
-def test_compiled_chains_equal_the_numpy_chains(fan: FanParams) -> None:
-    """The QP's one-call chains (model and guard) give the numpy chains' temperatures and
-    Jacobians: the same prediction, compiled."""
-    ctrl = FanNmpcController(WristModel(params.load("calibrated").replace(fan=fan)))
-    rng = np.random.default_rng(2)
-    N, p, nf = ctrl.N, ctrl.p, ctrl.nf
-    lam, cth = ctrl.thermal.lam * 0.9, ctrl.thermal.c_th * 1.1
-    for chain, fn in ((ctrl._model_chain, ctrl._model_fn),
-                      (ctrl._guard_chain, ctrl._guard_fn)):
-        for _ in range(3):
-            U = np.column_stack([rng.uniform(0, 7.2, (N, 3)), rng.uniform(0, 1, (N, nf))])
-            T0, g0 = rng.uniform(25, 150, 3), rng.uniform(0, 1, nf)
-            T, KP, KW = chain.run(lam, cth, T0, g0, ctrl.E1 @ U[:, :3], ctrl.E1 @ U[:, 3:])
-            Tc, Jc = fn.run(lam, cth, T0, g0,
-                            np.concatenate([U[:, :3].ravel(), U[:, 3:].ravel()]))
-            np.testing.assert_allclose(Tc, T, rtol=1e-12)
-            J = ctrl._jacobian(KP, KW).reshape(3 * p, -1)
-            np.testing.assert_allclose(Jc, J, rtol=1e-10, atol=1e-12 * np.abs(J).max())
-            assert np.abs(J).max() > 1.0  # a Jacobian that says something
 
 
 def test_fan_estimator_follows_a_conductance_that_moves_on_purpose(

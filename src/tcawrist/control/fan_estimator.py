@@ -10,19 +10,115 @@ speed follows the applied duties through the model's spin-up lag (exact ZOH). Ev
 else — the measurement through the static pose map, the conductance and thermal-mass
 scales ``s`` and ``m``, the pose offset — is the parent's: ``s`` and ``m`` now scale the
 still-air constants under the known fan multiplier.
+
+:meth:`FanThermalEkf.update` runs as one compiled CasADi call (:func:`_fan_ekf_update`: the
+fan speeds' step, the multiplier and the parent's update with the multiplier in its
+prediction, the same arithmetic as the numpy code, which ``compiled=False`` runs).
 """
 
 from __future__ import annotations
 
+import math
+from functools import cache
 from typing import Any
 
+import casadi as ca
 import numpy as np
 
 from tcawrist.control.estimators import ThermalEkf
-from tcawrist.model.fan import FanModel
+from tcawrist.model.compiled import BufferedFunction, compile_functions
+from tcawrist.model.fan import LINEAR_BELOW, FanModel, shape
+from tcawrist.model.statics import static_symbolic
 from tcawrist.model.wrist import WristModel
 
 __all__ = ["FanThermalEkf"]
+
+
+def _speed_lag(fan: FanModel, dt: float) -> tuple[float, float]:
+    """:meth:`~tcawrist.model.fan.FanModel.speed_step` over ``dt`` as ``s_next = v + (s - v)
+    e`` and ``s_mean = v + (s - v) rho``: ``(e, rho)``, ``(0, 0)`` without a lag."""
+    if fan.spin_up_s <= 0.0:
+        return 0.0, 0.0
+    r = dt / fan.spin_up_s
+    return math.exp(-r), (-math.expm1(-r)) / r
+
+
+@cache
+def _fan_ekf_update(n: int, i_s: int | None, i_m: int | None, i_b: int | None, nf: int,
+                    compiled: bool = True) -> ca.Function:
+    """:meth:`FanThermalEkf.update` of one state layout and fan count as one CasADi call.
+
+    The fan speeds' exact ZOH step (:meth:`~tcawrist.model.fan.FanModel.speed_step`), the
+    multiplier of the fan law (:meth:`~tcawrist.model.fan.FanModel.fan_multiplier`) at the
+    mean speed, then :func:`tcawrist.control.estimators._ekf_update`'s arithmetic with the
+    multiplier in the prediction (:meth:`FanThermalEkf._predict`, :meth:`~tcawrist.model
+    .thermal.ThermalStep.step_scaled_with`). The constants are inputs, so one library
+    serves every model of a layout. ``(x, P, u, v, y, p, lam, cth, ta, h, Q, R, speeds,
+    lag, k, W, exponent) -> (x+, P+, innovation, speeds+, multiplier)``; ``lag = (e,
+    rho)``: the speed's decay over a period and its mean's weight (0, 0 without a lag);
+    ``k`` the gains ``g_max k_i``, ``W`` the mixing (3 x nf). Called only with the
+    inputs applied (the first call, without them, runs the parent's numpy code).
+    """
+    static = static_symbolic()
+    x, P = ca.SX.sym("x", n), ca.SX.sym("P", n, n)
+    u, v, yv = ca.SX.sym("u", 3), ca.SX.sym("v", nf), ca.SX.sym("y", 2)
+    par = ca.SX.sym("p", static.size1_in(1))
+    lam0, cth0 = ca.SX.sym("lam", 3), ca.SX.sym("cth", 3)
+    ta, h = ca.SX.sym("ta"), ca.SX.sym("h")
+    Q, R = ca.SX.sym("Q", n, n), ca.SX.sym("R", 2, 2)
+    spd, lag = ca.SX.sym("speeds", nf), ca.SX.sym("lag", 2)
+    k, W, expo = ca.SX.sym("k", 3), ca.SX.sym("W", 3, nf), ca.SX.sym("exponent")
+    # the fans: speed step and the multiplier at the mean speed
+    vc = ca.fmin(ca.fmax(v, 0.0), 1.0)
+    s_next = vc + (spd - vc) * lag[0]
+    s_mean = vc + (spd - vc) * lag[1]
+    G = shape(ca.fmin(ca.fmax(s_mean, 0.0), 1.0), expo, LINEAR_BELOW)
+    mult = 1.0 + k * ca.mtimes(W, G)
+    # the prediction with the multiplier (ThermalStep.step_scaled_with)
+    s = x[i_s] if i_s is not None else 1.0
+    m = x[i_m] if i_m is not None else 1.0
+    lam, cth = s * mult * lam0, m * cth0
+    a = ca.exp(-h * lam / cth)
+    dT = x[:3] - ta
+    ss = u / lam
+    nxt = ta + a * (dT - ss) + ss
+    d_s = (-(h * mult * lam0 / cth) * a) * (dT - ss) - (1.0 - a) * ss / s
+    d_m = ((h * lam / (cth * m)) * a) * (dT - ss)
+    F = ca.SX.eye(n)
+    for i in range(3):
+        F[i, i] = ca.exp((-h * lam0[i] / cth0[i]) * mult[i] * (s / m))
+        if i_s is not None:
+            F[i, i_s] = d_s[i]
+        if i_m is not None:
+            F[i, i_m] = d_m[i]
+    x1 = ca.vertcat(nxt, x[3:])
+    P1 = F @ P @ F.T + Q
+    # the correction (ThermalEkf.update)
+    _, z, Cz = static(x1[:3], par)
+    C = ca.horzcat(Cz, ca.SX.zeros(2, n - 3))
+    if i_b is not None:
+        C[:, i_b:i_b + 2] = ca.SX.eye(2)
+        z = z + x1[i_b:i_b + 2]
+    y = ca.vertcat(yv[0] * ca.cos(yv[1]), yv[0] * ca.sin(yv[1]))
+    CP = C @ P1
+    S = CP @ C.T + R
+    det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+    S_inv = ca.vertcat(ca.horzcat(S[1, 1], -S[0, 1]), ca.horzcat(-S[1, 0], S[0, 0])) / det
+    K = (S_inv @ CP).T
+    innov = y - z
+    x2 = x1 + K @ innov
+    IKC = ca.SX.eye(n) - K @ C
+    P2 = IKC @ P1 @ IKC.T + K @ R @ K.T
+    x3 = ca.vertcat(ca.fmax(x2[:3], ta), x2[3:])
+    for i in (i_s, i_m):
+        if i is not None:
+            x3[i] = ca.fmin(ca.fmax(x3[i], 0.2), 5.0)
+    name = f"fan_ekf_update_{n}_{i_s}_{i_m}_{i_b}_f{nf}".replace("None", "x")
+    f = ca.Function(name, [x, P, u, v, yv, par, lam0, cth0, ta, h, Q, R, spd, lag, k, W,
+                           expo], [x3, P2, innov, s_next, mult])
+    if not compiled:
+        return f
+    return compile_functions(f"tcawrist_{name}", [f])[name]
 
 
 class FanThermalEkf(ThermalEkf):
@@ -34,6 +130,10 @@ class FanThermalEkf(ThermalEkf):
         The controller's model, with a ``[fan]`` section.
     dt
         Control period (s).
+    compiled
+        Run :meth:`update` as one compiled CasADi call (default; :func:`_fan_ekf_update`,
+        the same arithmetic as the numpy code, which ``False`` runs); ``"interpreted"``:
+        the same call in CasADi's interpreter (no C compile).
     **kwargs
         As :class:`~tcawrist.control.estimators.ThermalEkf`.
 
@@ -45,7 +145,8 @@ class FanThermalEkf(ThermalEkf):
         Conductance multiplier used in the last prediction.
     """
 
-    def __init__(self, model: WristModel, dt: float = 0.1, **kwargs: Any) -> None:
+    def __init__(self, model: WristModel, dt: float = 0.1, *, compiled: bool | str = True,
+                 **kwargs: Any) -> None:
         fan = FanModel.of(model.params)
         if fan is None:
             raise ValueError(f"FanThermalEkf: parameter set {model.params.name!r} has no "
@@ -55,6 +156,21 @@ class FanThermalEkf(ThermalEkf):
         self.fan_speeds = np.zeros(self.n_fans)
         self.multiplier = np.ones(3)
         super().__init__(model, dt, **kwargs)
+        # the update as one call (the numpy code is its reference)
+        self._fan_compiled: BufferedFunction | None = None
+        if compiled:
+            f = BufferedFunction(_fan_ekf_update(self._n, self._is, self._im, self._ib,
+                                                 self.n_fans, compiled is True))
+            ins = f.inputs
+            ins[5][:, 0] = self._static.model.p
+            ins[6][:, 0], ins[7][:, 0] = self.thermal.lam, self.thermal.c_th
+            ins[8][0, 0], ins[9][0, 0] = self.thermal.ambient, self.thermal.h
+            ins[10][...], ins[11][...] = self._Q, self._R
+            ins[13][:, 0] = _speed_lag(fan, self.dt)
+            ins[14][:, 0] = fan.max_gain * np.asarray(fan.gain_scale, float)
+            ins[15][...] = fan.mixing
+            ins[16][0, 0] = fan.exponent
+            self._fan_compiled = f
 
     def reset(self, temperatures: np.ndarray | None = None) -> None:
         """:meth:`ThermalEkf.reset`, the fans at rest."""
@@ -87,6 +203,23 @@ class FanThermalEkf(ThermalEkf):
         if duty.size != self.n_fans:
             raise ValueError(f"FanThermalEkf: expected 3 powers and {self.n_fans} fan duties, "
                              f"got {u.size} values")
+        f = self._fan_compiled
+        if f is not None:
+            ins = f.inputs
+            ins[0][:, 0] = self._x
+            ins[1][...] = self.covariance
+            ins[2][:, 0] = u[:3]
+            ins[3][:, 0] = duty
+            ins[4][0, 0], ins[4][1, 0] = measurement[0], measurement[1]
+            ins[12][:, 0] = self.fan_speeds
+            f.evaluate()
+            out = f.outputs
+            self._x = out[0][:, 0].copy()
+            self.covariance = out[1].copy()
+            self.innovation = out[2][:, 0].copy()
+            self.fan_speeds = out[3][:, 0].copy()
+            self.multiplier = out[4][:, 0].copy()
+            return self._x[:3].copy()
         self.fan_speeds, mean = self.fan.speed_step(self.fan_speeds, duty, self.dt)
         self.multiplier = self.fan.fan_multiplier(mean)
         return super().update(u[:3], measurement)

@@ -10,9 +10,12 @@ which is bilinear in (fan, temperature). The controller predicts with it and lin
 once per control period around the previous plan shifted to now (real-time iteration, as
 :class:`~tcawrist.control.nmpc.NmpcController`), condensing the temperatures exactly along
 the linearisation point: ``T = T_bar + G_P (P - P_bar) + G_w (w - w_bar)``, with
-time-varying ``G`` built from cumulative products of the decays. Each of the two chains
-(the model's and the guard's) and its Jacobian in the moves is one compiled CasADi call
-(:class:`_CompiledChain`); the numpy chain (:class:`_Chain`) is its tested reference.
+time-varying ``G`` built from cumulative products of the decays. Each step's QP data (both
+chains and their Jacobians in the moves, the pose map at every stage, the condensed
+Jacobian, gradient, guard rows and the output-disturbance filter) is one compiled CasADi
+call (:func:`~tcawrist.control.fan_ocp.fan_step_function`); the numpy chains
+(:class:`_Chain`) and :meth:`FanNmpcController._qp` are its tested reference
+(``compiled=False``).
 
 **Fan variable.** The decision variable of a fan is its *gain fraction* ``w = v^m`` in
 ``[0, v_max^m]`` (``v`` the duty, ``m`` the fan law's exponent): at a settled speed the
@@ -52,11 +55,13 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 
 from tcawrist.control.base import Reference, Status, StepRecord
 from tcawrist.control.fan_estimator import FanThermalEkf
 from tcawrist.control.fan_guard import DEFAULT_FAN_CREDIT, DEFAULT_SPIN_UP_FACTOR, FanGuard
+from tcawrist.control.fan_ocp import FAN_STEP_INPUTS, FAN_STEP_OUTPUTS, fan_step_function
 from tcawrist.control.nmpc_config import AngleUnit, QpSolver
 from tcawrist.control.nmpc_qp import DenseQp, QpError
 from tcawrist.interfaces import PlantSpec
@@ -248,51 +253,6 @@ class _Chain:
         return self.ambient + dT.T, KP, KW
 
 
-class _CompiledChain:
-    """:class:`_Chain` as one CasADi function: the temperatures at stages 1..p and their
-    Jacobian in the moves, from one call (module docstring; the same arithmetic, equal to
-    :class:`_Chain` to rounding, tested). ``w_bar`` is a convex combination of ``g0`` and
-    the moves (the rows of ``Gam`` and ``free`` sum to 1), so it needs no clip for moves in
-    ``[0, 1]``; the numpy chain's clip is a no-op there."""
-
-    def __init__(self, h: float, ambient: float, p: int, N: int, gains: np.ndarray,
-                 mix: np.ndarray, Gam: np.ndarray, free: np.ndarray, E1: np.ndarray) -> None:
-        import casadi as ca
-
-        nf = mix.shape[1]
-        lam, cth, T0 = ca.SX.sym("lam", 3), ca.SX.sym("cth", 3), ca.SX.sym("T0", 3)
-        g0 = ca.SX.sym("g0", nf)
-        U = ca.SX.sym("U", (3 + nf) * N)  # [P moves (N x 3), w moves (N x nf)], row-major
-        UP = ca.reshape(U[:3 * N], 3, N).T
-        UW = ca.reshape(U[3 * N:], nf, N).T
-        GamE = Gam @ E1
-        gm = ca.DM(gains[:, None] * mix)
-        dT = T0 - ambient
-        stages = []
-        for k in range(p):
-            wbar = free[k] * g0 + ca.mtimes(ca.DM(GamE[k:k + 1, :]), UW).T
-            lm = lam * (1 + ca.mtimes(gm, wbar))
-            la = -h * lm / cth
-            dT = ca.exp(la) * dT - ca.expm1(la) / lm * UP[min(k, N - 1), :].T
-            stages.append(dT + ambient)
-        T = ca.vertcat(*stages)  # stage-major: (stage, channel)
-        f = ca.Function("fan_chain", [lam, cth, T0, g0, U],
-                        [T, ca.densify(ca.jacobian(T, U))])
-        self.p, self.n = p, (3 + nf) * N
-        self._f = BufferedFunction(f)
-        self._in = [a[:, 0] for a in self._f.inputs]
-
-    def run(self, lam: np.ndarray, cth: np.ndarray, T0: np.ndarray, g0: np.ndarray,
-            U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Temperatures at stages 1..p (p, 3) and ``dT/dU`` (3 p, n; rows stage-major) at
-        the moves ``U`` (n,: heater moves, then fan moves, each row-major); copies."""
-        for buf, v in zip(self._in, (lam, cth, T0, g0, U), strict=True):
-            buf[:] = v
-        self._f.evaluate()
-        T, J = self._f.outputs
-        return T.reshape(self.p, 3).copy(), J.copy()
-
-
 class FanNmpcController:
     """NMPC of heater powers and fan duties (module docstring).
 
@@ -306,6 +266,13 @@ class FanNmpcController:
         Control period (s).
     failure
         Test hook: returning True for ``t`` makes that solve fail.
+    compiled
+        Build each step's QP in one CasADi call
+        (:func:`~tcawrist.control.fan_ocp.fan_step_function`, generated C where a compiler
+        is found) and run the estimator's compiled update (default); ``False`` runs the
+        numpy reference (:meth:`_qp` with the numpy chains, the estimator's numpy update):
+        the same plans to rounding (tested). ``"interpreted"``: the one call in CasADi's
+        interpreter, no C compile (same numbers, slower).
 
     Attributes
     ----------
@@ -316,7 +283,8 @@ class FanNmpcController:
     """
 
     def __init__(self, model: WristModel, config: FanNmpcConfig | None = None,
-                 dt: float = 0.1, *, failure: Callable[[float], bool] | None = None) -> None:
+                 dt: float = 0.1, *, failure: Callable[[float], bool] | None = None,
+                 compiled: bool | str = True) -> None:
         check_model(model)
         fan = FanModel.of(model.params)
         if fan is None:
@@ -324,8 +292,12 @@ class FanNmpcController:
                              f"[fan] section; use NmpcController")
         if not dt > 0:
             raise ValueError(f"FanNmpcController: dt must be > 0 s, got {dt}")
+        if compiled not in (True, False, "interpreted"):
+            raise ValueError(f"FanNmpcController: compiled must be True, False or "
+                             f"'interpreted', got {compiled!r}")
         cfg = config or FanNmpcConfig()
         self.model, self.config, self.dt, self.fan = model, cfg, float(dt), fan
+        self.compiled = compiled
         self.failure = failure
         self.nf = nf = fan.count
         p, N, h = cfg.prediction_steps, cfg.control_steps, cfg.grid_step(model.params)
@@ -347,7 +319,8 @@ class FanNmpcController:
             model, self.dt, process_std_K=cfg.ekf_process_std_K,
             measurement_std_deg=cfg.ekf_measurement_std_deg,
             estimate_thermal_mass=cfg.adaptive, conductance_std=0.35, thermal_mass_std=0.35,
-            conductance_rate_std=0.004, thermal_mass_rate_std=0.004)
+            conductance_rate_std=0.004, thermal_mass_rate_std=0.004,
+            compiled=compiled is not False)
         # move blocking and the fans' lags over the grid
         E1 = np.zeros((p, N))
         E1[np.arange(p), np.minimum(np.arange(p), N - 1)] = 1.0
@@ -358,11 +331,6 @@ class FanNmpcController:
         self._model_chain = _Chain(h, self.thermal.ambient, p, N, gains, mix, Gam, free, E1)
         self._guard_chain = _Chain(h, self.thermal.ambient, p, N, cfg.guard_credit * gains,
                                    mix, Gam_g, free_g, E1)
-        # the same two chains, each one compiled call per step (what the QP uses)
-        self._model_fn = _CompiledChain(h, self.thermal.ambient, p, N, gains, mix, Gam,
-                                        free, E1)
-        self._guard_fn = _CompiledChain(h, self.thermal.ambient, p, N,
-                                        cfg.guard_credit * gains, mix, Gam_g, free_g, E1)
         self._guard_lam = self.thermal.lam * g
         self._guard_cth = self.thermal.c_th * g
         # cost: x = [P moves (N x 3) row-major, w moves (N x nf) row-major]
@@ -389,14 +357,18 @@ class FanNmpcController:
         self._p_vec = np.asarray(model.p, float)
         self.qp = DenseQp(self.n, 3 * p, cfg.qp_solver)
         self._lbx = np.zeros(self.n)
-        self._set_bounds()
         self.preview_times = h * np.arange(1, p + 1)
         self.realtime = False
+        if compiled is not False:
+            self._init_step(fan_step_function(p, N, nf, compiled is True))
+        self._set_bounds()
         self.reset()
 
     def _set_bounds(self) -> None:
         w_max = self.max_duty ** self.fan.exponent
         self._ubx = np.concatenate([np.tile(self.max_power, self.N), np.tile(w_max, self.N)])
+        self._u_max = np.concatenate([self.max_power, w_max])  # a move's upper bounds
+        self.qp.set_constant(np.zeros((self.qp.m, self.n)), self._lbx, self._ubx)
 
     def __repr__(self) -> str:
         c = self.config
@@ -477,9 +449,13 @@ class FanNmpcController:
         Uf = np.concatenate([U[:, :3].ravel(), U[:, 3:].ravel()])
         s = self.estimator.conductance_scale
         m = self.estimator.thermal_mass_scale
-        T, J_T = self._model_fn.run(s * self.thermal.lam, m * self.thermal.c_th, T0, g0, Uf)
-        Tg, Ag = self._guard_fn.run(self._guard_lam, self._guard_cth, Tg0, gg0, Uf)
-        J_T = J_T.reshape(p, 3, self.n)  # dT/dU; heater moves act on their own channel only
+        UP, UW = self.E1 @ U[:, :3], self.E1 @ U[:, 3:]  # stage inputs
+        T, KP, KW = self._model_chain.run(s * self.thermal.lam, m * self.thermal.c_th, T0,
+                                          g0, UP, UW)
+        Tg, KPg, KWg = self._guard_chain.run(self._guard_lam, self._guard_cth, Tg0, gg0, UP,
+                                             UW)
+        J_T = self._jacobian(KP, KW)  # dT/dU; heater moves act on their own channel only
+        Ag = self._jacobian(KPg, KWg).reshape(3 * p, self.n)
         _, z, dz = self._static(T.T, self._p_vec)
         z = z.T + bias
         Cz = dz.reshape(2, p, 3).transpose(1, 0, 2)
@@ -500,45 +476,146 @@ class FanNmpcController:
         cost = float(e @ e)
         return H, grad, Ag, ub, T, cost
 
+    # ------------------------------------------------------------------ one call
+    def _init_step(self, f: ca.Function) -> None:
+        """Buffers of :func:`~tcawrist.control.fan_ocp.fan_step_function` (the constants of
+        the parameter set and configuration set once)."""
+        p, N, nf, cfg = self.p, self.N, self.nf, self.config
+        k = self._step = BufferedFunction(f)
+        flat = {name: a.reshape(-1, order="F") for name, a in zip(FAN_STEP_INPUTS, k.inputs,
+                                                                   strict=True)}
+        self._in = flat
+        self._in_pv = flat["preview"].reshape(p, 2)
+        self._in_UP = flat["U"][:3 * N].reshape(N, 3)
+        self._in_UW = flat["U"][3 * N:].reshape(N, nf)
+        ins = dict(zip(FAN_STEP_INPUTS, k.inputs, strict=True))
+        ins["gm"][...] = self._model_chain._gm
+        ins["gm_g"][...] = self._guard_chain._gm
+        flat["lam_g"][:] = self._guard_lam
+        flat["cth_g"][:] = self._guard_cth
+        model, guard = self._model_chain, self._guard_chain
+        ins["stages"][...] = np.vstack([model.free, guard.free, self.E1.T, model.GamE.T,
+                                        guard.GamE.T])
+        alpha = (self.dt / (cfg.output_bias_time_s + self.dt) if cfg.output_bias_time_s > 0
+                 else 0.0)
+        flat["consts"][:] = (self.thermal.ambient, self.h, self.temperature_limit, alpha)
+        flat["w"][:] = self._w_rows[:2]
+        flat["r"][:] = (*cfg.r_weight, cfg.fan_rate_weight)
+        flat["p"][:] = self._p_vec
+        out = dict(zip(FAN_STEP_OUTPUTS, k.outputs, strict=True))
+        self._out_J = out["J"]
+        self._out_g = out["g"][:, 0]
+        self._out_A = out["A_T"].reshape(-1, order="F").reshape(3 * p, self.n)
+        self._out_ub = out["ub"][:, 0]
+        self._out_T = out["T"].reshape(-1, order="F").reshape(p, 3)
+        self._out_cost = out["cost"]
+        self._out_bias = out["bias"][:, 0]
+        self._out_res = out["residual_next"][:, 0]
+        self._H = np.zeros((self.n, self.n))
+
+    def _load_step(self, T0: np.ndarray, g0: np.ndarray, Tg0: np.ndarray, gg0: np.ndarray,
+                   U: np.ndarray, reference: Reference, measurement: tuple[float, float],
+                   offset: np.ndarray, u_prev: np.ndarray) -> None:
+        """Copy one step's inputs (those of :meth:`_qp` and the disturbance filter's) into
+        the buffers of the one call."""
+        ins = self._in
+        ins["T0"][:] = T0
+        ins["g0"][:] = g0
+        ins["Tg0"][:] = Tg0
+        ins["gg0"][:] = gg0
+        self._in_UP[...] = U[:, :3]
+        self._in_UW[...] = U[:, 3:]
+        if reference.preview is None:
+            self._in_pv[:, 0] = reference.theta
+            self._in_pv[:, 1] = reference.phi
+        else:
+            self._in_pv[...] = reference.preview
+        y = ins["y"]
+        y[0], y[1] = measurement[0], measurement[1]
+        ins["offset"][:] = offset
+        ins["residual"][:] = self._residual
+        ins["u_prev"][:] = u_prev
+        ins["lam"][:] = self.estimator.conductance_scale * self.thermal.lam
+        ins["cth"][:] = self.estimator.thermal_mass_scale * self.thermal.c_th
+
+    def _step_qp(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                float]:
+        """:meth:`_qp`'s numbers from one call on the inputs in the buffers (views of
+        buffers that the next call overwrites)."""
+        self._step.evaluate()
+        J, H = self._out_J, self._H
+        np.matmul(J.T, J, out=H)
+        H *= 2.0
+        H += self.H_reg
+        return H, self._out_g, self._out_A, self._out_ub, self._out_T, float(
+            self._out_cost[0, 0])
+
     # ------------------------------------------------------------------ one step
     def __call__(self, t: float, measurement: tuple[float, float],
                  reference: Reference) -> StepRecord:
         """Heater powers (W) and fan duties for the period starting at ``t``."""
         start = time.perf_counter()
         cfg = self.config
-        ref = self._reference(reference)
-        if self._u_sent is not None:
-            self.guard.advance(self._u_sent)
-        T = self.estimator.update(self._u_sent, measurement)
-        th_m, ph_m = float(measurement[0]), float(measurement[1])
-        z_meas = np.array([th_m * math.cos(ph_m), th_m * math.sin(ph_m)])
-        z_model = self._static1(T, self._p_vec)[1].ravel()
-        offset = self.estimator.output_offset
-        if cfg.output_bias_time_s > 0:
-            alpha = self.dt / (cfg.output_bias_time_s + self.dt)
-            self._residual += alpha * (z_meas - z_model - offset - self._residual)
-        self._bias = offset + self._residual
+        fast = self.compiled is not False
+        p, N = self.p, self.N
+        if reference.preview is not None and np.shape(reference.preview) != (p, 2):
+            raise ValueError(f"FanNmpcController: Reference.preview must have shape ({p}, 2),"
+                             f" got {np.shape(reference.preview)}")
+        u_sent = self._u_sent
+        if u_sent is not None:
+            self.guard.advance(u_sent)
+        est = self.estimator
+        T = est.update(u_sent, measurement)
         mexp = self.fan.exponent
-        u_prev = (np.zeros(3 + self.nf) if self._u_sent is None else self._u_sent.copy())
-        u_prev[3:] = np.clip(u_prev[3:], 0.0, 1.0) ** mexp
+        if u_sent is None:
+            u_prev = np.zeros(3 + self.nf)
+        else:
+            u_prev = u_sent.copy()
+            u_prev[3:] = np.minimum(np.maximum(u_prev[3:], 0.0), 1.0) ** mexp
         warm = self.shifted_plan(t)
-        U = np.tile(u_prev, (self.N, 1)) if warm is None else warm.copy()
-        g0 = np.clip(self.estimator.fan_speeds, 0.0, 1.0) ** mexp
-        gg0 = np.clip(self.guard.fan_speed_bound, 0.0, 1.0) ** mexp
+        U = np.tile(u_prev, (N, 1)) if warm is None else warm
+        fan_speeds = est.fan_speeds
+        g0 = np.minimum(np.maximum(fan_speeds, 0.0), 1.0) ** mexp
+        gg0 = np.minimum(np.maximum(self.guard.fan_speed_bound, 0.0), 1.0) ** mexp
         Tg0 = self.guard.temperatures
+        offset = est.output_offset
+        if fast:  # the disturbance filter and the QP data of the first iteration: one call
+            self._load_step(T, g0, Tg0, gg0, U, reference, measurement, offset, u_prev)
+            data = self._step_qp()
+            self._residual = self._out_res.copy()
+            self._bias = self._out_bias.copy()
+        else:
+            ref = self._reference(reference)
+            th_m, ph_m = float(measurement[0]), float(measurement[1])
+            z_meas = np.array([th_m * math.cos(ph_m), th_m * math.sin(ph_m)])
+            z_model = self._static1(T, self._p_vec)[1].ravel()
+            if cfg.output_bias_time_s > 0:
+                alpha = self.dt / (cfg.output_bias_time_s + self.dt)
+                self._residual += alpha * (z_meas - z_model - offset - self._residual)
+            self._bias = offset + self._residual
         extra: dict = {"temperatures_C": T.copy(), "bias_rad": self._bias.copy(),
-                       "fan_speeds": self.estimator.fan_speeds.copy()}
+                       "fan_speeds": fan_speeds.copy()}
+        nP = 3 * N
         try:
             if self.failure is not None and self.failure(t):
                 raise QpError("injected failure")
             for it in range(1, cfg.sqp_iterations + 1):  # noqa: B007
-                H, grad, A, ub, Tpred, cost = self._qp(T, g0, Tg0, gg0, U, ref, u_prev,
-                                                       self._bias)
-                res = self.qp.solve(H, grad, A, ub, self._lbx, self._ubx,
-                                    np.concatenate([U[:, :3].ravel(), U[:, 3:].ravel()]))
-                x = res.x
-                new = np.column_stack([x[:3 * self.N].reshape(self.N, 3),
-                                       x[3 * self.N:].reshape(self.N, self.nf)])
+                if fast:
+                    if it > 1:  # the next linearisation point, the other inputs as they were
+                        self._in_UP[...] = U[:, :3]
+                        self._in_UW[...] = U[:, 3:]
+                        data = self._step_qp()
+                    H, grad, A, ub, Tpred, cost = data
+                    x0 = self._in["U"]
+                else:
+                    H, grad, A, ub, Tpred, cost = self._qp(T, g0, Tg0, gg0, U, ref, u_prev,
+                                                           self._bias)
+                    x0 = np.concatenate([U[:, :3].ravel(), U[:, 3:].ravel()])
+                self.qp.set_matrix(A)
+                x = self.qp.solve(H, grad, None, ub, None, None, x0).x
+                new = np.empty_like(U)
+                new[:, :3] = x[:nP].reshape(N, 3)
+                new[:, 3:] = x[nP:].reshape(N, self.nf)
                 step = float(np.max(np.abs(new - U)))
                 U = new
                 if step < cfg.sqp_tolerance or (
@@ -546,11 +623,11 @@ class FanNmpcController:
                     break
             if self.realtime and time.perf_counter() - start > cfg.timeout_s:
                 raise TimeoutError(f"solve exceeded timeout_s = {cfg.timeout_s:g} s")
-            U = np.clip(U, 0.0, np.concatenate([self.max_power, self.max_duty ** mexp]))
+            U = np.minimum(np.maximum(U, 0.0), self._u_max)  # = np.clip, faster
             self._plan, self._plan_t = U, t
             move = U[0].copy()
             status = Status.OK
-            extra["predicted_temperatures_C"] = Tpred
+            extra["predicted_temperatures_C"] = Tpred.copy() if fast else Tpred
             extra["cost"] = cost
             iterations = it
         except Exception as exc:  # noqa: BLE001 -- a controller must never crash the loop
@@ -559,14 +636,16 @@ class FanNmpcController:
             shifted = self.shifted_plan(t)
             if shifted is None:
                 status = Status.FALLBACK_ZERO
-                move = np.concatenate([np.zeros(3), self.max_duty ** mexp])
+                move = np.concatenate([np.zeros(3), self._u_max[3:]])
             else:
                 status, move = Status.FALLBACK_SHIFTED, shifted[0].copy()
-        if not np.all(np.isfinite(move)):
+        if not all(map(math.isfinite, move.tolist())):
             status = Status.FALLBACK_ZERO
-            move = np.concatenate([np.zeros(3), self.max_duty ** mexp])
-        heat = np.minimum(np.clip(move[:3], 0.0, self.max_power), self.guard.limit())
-        duty = np.clip(np.clip(move[3:], 0.0, 1.0) ** (1.0 / mexp), 0.0, self.max_duty)
+            move = np.concatenate([np.zeros(3), self._u_max[3:]])
+        heat = np.minimum(np.minimum(np.maximum(move[:3], 0.0), self.max_power),
+                          self.guard.limit())
+        duty = np.minimum(np.maximum(np.minimum(np.maximum(move[3:], 0.0), 1.0)
+                                     ** (1.0 / mexp), 0.0), self.max_duty)
         u = np.concatenate([heat, duty])
         self._u_sent = u
         return StepRecord(u=u, status=status, solve_time_s=time.perf_counter() - start,

@@ -1,8 +1,9 @@
 """Dense QP of one SQP iteration.
 
 ``min 1/2 x' H x + g' x  s.t.  lbx <= x <= ubx,  A x <= ub_a``, all dense, of a fixed size;
-``A``, ``lbx`` and ``ubx`` are set once (:meth:`DenseQp.set_constant`), ``H``, ``g`` and
-``ub_a`` change every solve. Backends (:class:`~tcawrist.control.nmpc_config.QpSolver`):
+``A``, ``lbx`` and ``ubx`` are set once (:meth:`DenseQp.set_constant`; ``A`` alone may be
+replaced with :meth:`DenseQp.set_matrix`), ``H``, ``g`` and ``ub_a`` change every solve.
+Backends (:class:`~tcawrist.control.nmpc_config.QpSolver`):
 
 * ``daqp`` (default): the ``daqp`` package's :class:`daqp.Model`, a workspace set up once
   and updated in place, so that each solve refactors only what changed and starts from the
@@ -12,9 +13,12 @@
   ~20 µs more) and accepts its solution when it satisfies ``A x <= ub_a`` within
   :data:`ACCEPT_TOL`: the full problem's feasible set is a subset of the relaxed one's, so
   a feasible relaxed optimum is the full optimum (the same ``x``). Otherwise, and in the
-  next solves while a row of ``A`` stays active, it solves the full problem. Where the
-  ``daqp`` package is not installed, this falls back to ``casadi_daqp`` (same solver, same
-  solutions) with a warning.
+  next solves while a row of ``A`` stays active, it solves the full problem. A constraint
+  matrix that changes every solve (the fan NMPC's linearised guard rows) is replaced in
+  place (:meth:`DenseQp.set_matrix`): the bounds-only workspace, which has no ``A``, is
+  kept, and the full one is updated (``daqp.Model.update(A=...)``) only when it is next
+  needed. Where the ``daqp`` package is not installed, this falls back to ``casadi_daqp``
+  (same solver, same solutions) with a warning.
 * ``casadi_daqp``: DAQP through CasADi's conic interface, rebuilt every call (~60 µs on
   the NMPC's QP); ``qpoases``: qpOASES (dense) the same way. Both are called through
   preallocated buffers (CasADi's ordinary Python call would spend ~0.5 ms converting the
@@ -89,6 +93,9 @@ class _CasadiBackend:
         for key, val in (("a", A), ("lbx", lbx), ("ubx", ubx)):
             ins[i[key]][...] = np.reshape(val, ins[i[key]].shape)
 
+    def set_matrix(self, A: np.ndarray) -> None:
+        self._call.inputs[self._i["a"]][...] = A
+
     def solve(self, H: np.ndarray, g: np.ndarray, ub_a: np.ndarray,
               x0: np.ndarray) -> QpResult:
         ins, i = self._call.inputs, self._i
@@ -126,6 +133,8 @@ class _DaqpBackend:
         self._full: _daqp.Model | None = None
         #: a row of A was active in the last full solve: skip the bounds-only try
         self._hot = False
+        #: ``_A`` changed since the full workspace last saw it (:meth:`set_matrix`)
+        self._A_new = False
         #: solves that needed the full problem (diagnostics)
         self.full_solves = 0
 
@@ -137,6 +146,10 @@ class _DaqpBackend:
         self._bu[:self.n] = ubx
         self._box = self._full = None  # set up again with the new data
         self._hot = False
+
+    def set_matrix(self, A: np.ndarray) -> None:
+        np.copyto(self._A, A)  # the bounds-only workspace has no A: it stays as it is
+        self._A_new = True
 
     def _run(self, model: _daqp.Model) -> tuple[np.ndarray, dict]:
         x, _, exitflag, info = model.solve()
@@ -174,9 +187,11 @@ class _DaqpBackend:
         self._bu[self.n:] = ub_a
         if self._full is None:
             self._full = self._setup(self._A, self._bu, self._bl)
-        elif self._full.update(H=self._H, f=self._f, bupper=self._bu) < 0:
+        elif self._full.update(H=self._H, f=self._f, A=self._A if self._A_new else None,
+                               bupper=self._bu) < 0:
             self._full = None
             raise QpError("daqp: update failed (H not positive definite?)")
+        self._A_new = False
         x, info = self._run(self._full)
         self._hot = bool(np.any(info["lam"][self.n:] != 0.0))
         return QpResult(x=x, iterations=iterations + int(info["iterations"]))
@@ -224,6 +239,22 @@ class DenseQp:
                              f"({self.n},); got {A.shape}, {np.shape(lbx)}, {np.shape(ubx)}")
         self._impl.set_constant(A, np.asarray(lbx, float), np.asarray(ubx, float))
         self._constant = True
+
+    def set_matrix(self, A: np.ndarray) -> None:
+        """Replace the constraint matrix only (after :meth:`set_constant`), keeping the bounds
+        and the solver's workspaces and working set (module docstring).
+
+        Parameters
+        ----------
+        A
+            Constraint matrix (m x n); copied.
+        """
+        if not self._constant:
+            raise ValueError("DenseQp.set_matrix: call set_constant first")
+        if np.shape(A) != (self.m, self.n):
+            raise ValueError(f"DenseQp.set_matrix: want A ({self.m}, {self.n}), got "
+                             f"{np.shape(A)}")
+        self._impl.set_matrix(A)
 
     def solve(self, H: np.ndarray, g: np.ndarray, A: np.ndarray | None, ub_a: np.ndarray,
               lbx: np.ndarray | None, ubx: np.ndarray | None, x0: np.ndarray) -> QpResult:
