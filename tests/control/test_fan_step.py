@@ -40,7 +40,7 @@ def _random_step(ctrl: FanNmpcController, rng: np.random.Generator) -> dict:
     th = rng.uniform(0.05, 0.3, p)
     ph = rng.uniform(0, 2 * math.pi, p)
     return {"T0": rng.uniform(40, 140, 3), "g0": rng.uniform(0, 1, nf),
-            "Tg0": rng.uniform(60, 150, 3), "gg0": rng.uniform(0, 1, nf), "U": U,
+            "u_sent": np.concatenate([rng.uniform(0, 7.2, 3), rng.uniform(0, 1, nf)]), "U": U,
             "reference": Reference(th[0], ph[0], np.column_stack([th, ph])),
             "measurement": (rng.uniform(0.05, 0.3), rng.uniform(0, 2 * math.pi)),
             "offset": rng.normal(0, 0.01, 2),
@@ -51,8 +51,9 @@ def _random_step(ctrl: FanNmpcController, rng: np.random.Generator) -> dict:
 @pytest.mark.parametrize("compiled", [True, "interpreted"])
 def test_one_call_qp_data_equals_the_numpy_reference(fan: FanParams,
                                                      compiled: bool | str) -> None:
-    """H, g, the guard rows and their bounds, the prediction, the cost and the output
-    disturbance of one call are the numpy chains' (``_qp``), at scaled constants."""
+    """H, g, the guard rows and their bounds, the prediction, the cost, the output
+    disturbance and the guard copy's advance of one call are the numpy reference's
+    (``FanGuard.advance``, then ``_qp`` with the numpy chains), at scaled constants."""
     ctrl = FanNmpcController(WristModel(_fan_params(fan)), compiled=compiled)
     est = ctrl.estimator
     rng = np.random.default_rng(3)
@@ -62,8 +63,19 @@ def test_one_call_qp_data_equals_the_numpy_reference(fan: FanParams,
         d = _random_step(ctrl, rng)
         est._x[est._is], est._x[est._im] = rng.uniform(0.8, 1.2, 2)
         ctrl._residual = rng.normal(0, 0.01, 2)
+        guard = ctrl.guard
+        guard.reset(rng.uniform(60, 150, 3))
+        guard.fan_speed_bound = rng.uniform(0, 1, nf := ctrl.nf)
         ctrl._load_step(**d)
         H, g, A, ub, T, cost = ctrl._step_qp()
+        # the guard copy, advanced in numpy
+        guard.advance(d["u_sent"])
+        np.testing.assert_allclose(ctrl._out_Tg, guard.temperatures, rtol=1e-14)
+        np.testing.assert_allclose(ctrl._out_sb, guard.fan_speed_bound, rtol=1e-14, atol=0)
+        np.testing.assert_allclose(ctrl._out_limit, guard.limit(), rtol=1e-12, atol=1e-12)
+        Tg0 = guard.temperatures
+        gg0 = np.clip(guard.fan_speed_bound, 0, 1) ** ctrl.fan.exponent
+        assert nf == d["g0"].size
         # the reference: the disturbance filter, then _qp with the numpy chains
         th, ph = d["measurement"]
         z_meas = np.array([th * math.cos(ph), th * math.sin(ph)])
@@ -73,8 +85,8 @@ def test_one_call_qp_data_equals_the_numpy_reference(fan: FanParams,
         np.testing.assert_allclose(ctrl._out_res, res, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(ctrl._out_bias, bias, rtol=1e-12, atol=1e-15)
         ref = ctrl._reference(d["reference"])
-        H0, g0, A0, ub0, T0, cost0 = ctrl._qp(d["T0"], d["g0"], d["Tg0"], d["gg0"], d["U"],
-                                              ref, d["u_prev"], bias)
+        H0, g0, A0, ub0, T0, cost0 = ctrl._qp(d["T0"], d["g0"], Tg0, gg0, d["U"], ref,
+                                              d["u_prev"], bias)
         scale = np.abs(H0).max()
         np.testing.assert_allclose(H, H0, rtol=1e-10, atol=1e-12 * scale)
         np.testing.assert_allclose(g, g0, rtol=1e-10, atol=1e-12 * np.abs(g0).max())

@@ -61,7 +61,12 @@ import numpy as np
 from tcawrist.control.base import Reference, Status, StepRecord
 from tcawrist.control.fan_estimator import FanThermalEkf
 from tcawrist.control.fan_guard import DEFAULT_FAN_CREDIT, DEFAULT_SPIN_UP_FACTOR, FanGuard
-from tcawrist.control.fan_ocp import FAN_STEP_INPUTS, FAN_STEP_OUTPUTS, fan_step_function
+from tcawrist.control.fan_ocp import (
+    FAN_STEP_INPUTS,
+    FAN_STEP_OUTPUTS,
+    GUARD_CONSTANTS,
+    fan_step_function,
+)
 from tcawrist.control.nmpc_config import AngleUnit, QpSolver
 from tcawrist.control.nmpc_qp import DenseQp, QpError
 from tcawrist.interfaces import PlantSpec
@@ -185,6 +190,9 @@ class FanNmpcConfig:
 
 #: Horizon of the scaled grid, in time constants at half the fans' gain.
 HORIZON_TIME_CONSTANTS = 1.2
+#: Rows of the guard constraints the QP's workspace holds at once (``DenseQp(rows=...)``;
+#: at most 7 are active at once on the twin's circles; more fall back to all rows).
+QP_ROWS = 12
 
 
 def lag_matrix(h: float, tau: float, p: int) -> tuple[np.ndarray, np.ndarray]:
@@ -355,10 +363,12 @@ class FanNmpcController:
         self._static = BufferedFunction(static_function(p))
         self._static1 = BufferedFunction(static_function(1))
         self._p_vec = np.asarray(model.p, float)
-        self.qp = DenseQp(self.n, 3 * p, cfg.qp_solver)
+        # few of the guard rows are ever active: at most QP_ROWS of them in the workspace
+        self.qp = DenseQp(self.n, 3 * p, cfg.qp_solver, rows=QP_ROWS)
         self._lbx = np.zeros(self.n)
         self.preview_times = h * np.arange(1, p + 1)
         self.realtime = False
+        self._shift_rows: dict[float, np.ndarray] = {}
         if compiled is not False:
             self._init_step(fan_step_function(p, N, nf, compiled is True))
         self._set_bounds()
@@ -368,7 +378,23 @@ class FanNmpcController:
         w_max = self.max_duty ** self.fan.exponent
         self._ubx = np.concatenate([np.tile(self.max_power, self.N), np.tile(w_max, self.N)])
         self._u_max = np.concatenate([self.max_power, w_max])  # a move's upper bounds
+        self._u_cap = np.concatenate([self.max_power, np.ones(self.nf)])
         self.qp.set_constant(np.zeros((self.qp.m, self.n)), self._lbx, self._ubx)
+        if self.compiled is not False:
+            self._load_guard()
+
+    def _load_guard(self) -> None:
+        """The guard copy's constants into the one call's buffer (again when its thermal
+        step or limits change)."""
+        g = self.guard
+        th = g.thermal
+        gc = self._in["guard"]
+        gc[0:3], gc[3:6], gc[6:9] = th.lam, th.c_th, th.a
+        gc[9:15] = (th.ambient, th.h, g.credit, g._rise, g._mean_w, g.t_max - g.margin_K)
+        gc[15:18] = g.p_max[:3]
+        gc[18:21] = g.fan.channel_gains
+        gc[21] = g.fan.exponent
+        self._guard_thermal = th
 
     def __repr__(self) -> str:
         c = self.config
@@ -417,8 +443,16 @@ class FanNmpcController:
         elapsed = t - self._plan_t
         if elapsed < -1e-9 or elapsed >= self.horizon_s:
             return None
-        idx = np.floor((elapsed + h * np.arange(self.N)) / h + 1e-9).astype(int)
-        return self._plan[np.minimum(idx, self.N - 1)]
+        # a function of elapsed alone, which takes few distinct values in a loop of fixed
+        # period (remembered, at most 256 of them)
+        rows = self._shift_rows.get(elapsed)
+        if rows is None:
+            idx = np.floor((elapsed + h * np.arange(self.N)) / h + 1e-9).astype(int)
+            rows = np.minimum(idx, self.N - 1)
+            if len(self._shift_rows) >= 256:
+                self._shift_rows.clear()
+            self._shift_rows[elapsed] = rows
+        return self._plan[rows]
 
     # ------------------------------------------------------------------ the QP
     def _jacobian(self, KP: np.ndarray, KW: np.ndarray) -> np.ndarray:
@@ -489,6 +523,8 @@ class FanNmpcController:
         self._in_UP = flat["U"][:3 * N].reshape(N, 3)
         self._in_UW = flat["U"][3 * N:].reshape(N, nf)
         ins = dict(zip(FAN_STEP_INPUTS, k.inputs, strict=True))
+        assert len(GUARD_CONSTANTS) == flat["guard"].size
+        ins["mix"][...] = self.fan.mixing
         ins["gm"][...] = self._model_chain._gm
         ins["gm_g"][...] = self._guard_chain._gm
         flat["lam_g"][:] = self._guard_lam
@@ -511,18 +547,30 @@ class FanNmpcController:
         self._out_cost = out["cost"]
         self._out_bias = out["bias"][:, 0]
         self._out_res = out["residual_next"][:, 0]
+        self._out_Tg = out["Tg"][:, 0]
+        self._out_sb = out["sb"][:, 0]
+        self._out_limit = out["limit"][:, 0]
         self._H = np.zeros((self.n, self.n))
 
-    def _load_step(self, T0: np.ndarray, g0: np.ndarray, Tg0: np.ndarray, gg0: np.ndarray,
+    def _load_step(self, T0: np.ndarray, g0: np.ndarray, u_sent: np.ndarray | None,
                    U: np.ndarray, reference: Reference, measurement: tuple[float, float],
                    offset: np.ndarray, u_prev: np.ndarray) -> None:
-        """Copy one step's inputs (those of :meth:`_qp` and the disturbance filter's) into
-        the buffers of the one call."""
+        """Copy one step's inputs (those of :meth:`_qp`, the disturbance filter's and the
+        guard copy's, advanced by ``u_sent`` unless None) into the buffers of the one
+        call."""
         ins = self._in
+        g = self.guard
+        if g.thermal is not self._guard_thermal:
+            self._load_guard()
         ins["T0"][:] = T0
         ins["g0"][:] = g0
-        ins["Tg0"][:] = Tg0
-        ins["gg0"][:] = gg0
+        ins["Tg_prev"][:] = g.temperatures
+        ins["sb_prev"][:] = g.fan_speed_bound
+        if u_sent is None:
+            ins["guard"][22] = 0.0
+        else:
+            ins["guard"][22] = 1.0
+            ins["u_sent"][:] = u_sent
         self._in_UP[...] = U[:, :3]
         self._in_UW[...] = U[:, 3:]
         if reference.preview is None:
@@ -562,8 +610,11 @@ class FanNmpcController:
             raise ValueError(f"FanNmpcController: Reference.preview must have shape ({p}, 2),"
                              f" got {np.shape(reference.preview)}")
         u_sent = self._u_sent
-        if u_sent is not None:
-            self.guard.advance(u_sent)
+        if u_sent is not None and not (fast and all(map(math.isfinite, u_sent.tolist()))):
+            self.guard.advance(u_sent)  # numpy (the one call advances finite inputs)
+            u_guard = None
+        else:
+            u_guard = u_sent
         est = self.estimator
         T = est.update(u_sent, measurement)
         mexp = self.fan.exponent
@@ -576,15 +627,18 @@ class FanNmpcController:
         U = np.tile(u_prev, (N, 1)) if warm is None else warm
         fan_speeds = est.fan_speeds
         g0 = np.minimum(np.maximum(fan_speeds, 0.0), 1.0) ** mexp
-        gg0 = np.minimum(np.maximum(self.guard.fan_speed_bound, 0.0), 1.0) ** mexp
-        Tg0 = self.guard.temperatures
         offset = est.output_offset
-        if fast:  # the disturbance filter and the QP data of the first iteration: one call
-            self._load_step(T, g0, Tg0, gg0, U, reference, measurement, offset, u_prev)
+        if fast:  # the disturbance filter, the guard copy and the first QP: one call
+            self._load_step(T, g0, u_guard, U, reference, measurement, offset, u_prev)
             data = self._step_qp()
             self._residual = self._out_res.copy()
             self._bias = self._out_bias.copy()
+            self.guard.temperatures = self._out_Tg.copy()
+            self.guard.fan_speed_bound = self._out_sb.copy()
+            limit = self._out_limit.copy()
         else:
+            gg0 = np.minimum(np.maximum(self.guard.fan_speed_bound, 0.0), 1.0) ** mexp
+            Tg0 = self.guard.temperatures
             ref = self._reference(reference)
             th_m, ph_m = float(measurement[0]), float(measurement[1])
             z_meas = np.array([th_m * math.cos(ph_m), th_m * math.sin(ph_m)])
@@ -616,6 +670,9 @@ class FanNmpcController:
                 new = np.empty_like(U)
                 new[:, :3] = x[:nP].reshape(N, 3)
                 new[:, 3:] = x[nP:].reshape(N, self.nf)
+                if it == cfg.sqp_iterations:
+                    U = new
+                    break
                 step = float(np.max(np.abs(new - U)))
                 U = new
                 if step < cfg.sqp_tolerance or (
@@ -642,11 +699,10 @@ class FanNmpcController:
         if not all(map(math.isfinite, move.tolist())):
             status = Status.FALLBACK_ZERO
             move = np.concatenate([np.zeros(3), self._u_max[3:]])
-        heat = np.minimum(np.minimum(np.maximum(move[:3], 0.0), self.max_power),
-                          self.guard.limit())
-        duty = np.minimum(np.maximum(np.minimum(np.maximum(move[3:], 0.0), 1.0)
-                                     ** (1.0 / mexp), 0.0), self.max_duty)
-        u = np.concatenate([heat, duty])
+        # heaters in [0, min(P_max, the guard's bound)], the duty w^(1/m) in [0, max duty]
+        u = np.minimum(np.maximum(move, 0.0), self._u_cap)
+        u[:3] = np.minimum(u[:3], limit if fast else self.guard.limit())
+        u[3:] = np.minimum(u[3:] ** (1.0 / mexp), self.max_duty)
         self._u_sent = u
         return StepRecord(u=u, status=status, solve_time_s=time.perf_counter() - start,
                           iterations=iterations, extra=extra)

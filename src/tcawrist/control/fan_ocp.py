@@ -37,16 +37,47 @@ from functools import cache
 import casadi as ca
 
 from tcawrist.model.compiled import compile_functions
+from tcawrist.model.fan import LINEAR_BELOW, shape
 from tcawrist.model.statics import static_symbolic
 
-__all__ = ["fan_step_function", "FAN_STEP_INPUTS", "FAN_STEP_OUTPUTS", "stage_rows"]
+__all__ = ["fan_step_function", "FAN_STEP_INPUTS", "FAN_STEP_OUTPUTS", "GUARD_CONSTANTS",
+           "guard_advance", "stage_rows"]
 
 #: inputs of :func:`fan_step_function`, in this order
-FAN_STEP_INPUTS = ("T0", "g0", "Tg0", "gg0", "U", "preview", "y", "offset", "residual",
-                   "u_prev", "lam", "cth", "lam_g", "cth_g", "gm", "gm_g", "stages",
-                   "consts", "w", "r", "p")
+FAN_STEP_INPUTS = ("T0", "g0", "Tg_prev", "sb_prev", "u_sent", "U", "preview", "y",
+                   "offset", "residual", "u_prev", "lam", "cth", "lam_g", "cth_g", "gm",
+                   "gm_g", "stages", "consts", "w", "r", "guard", "mix", "p")
 #: outputs of :func:`fan_step_function`, in this order
-FAN_STEP_OUTPUTS = ("J", "g", "A_T", "ub", "T", "cost", "bias", "residual_next")
+FAN_STEP_OUTPUTS = ("J", "g", "A_T", "ub", "T", "cost", "bias", "residual_next", "Tg", "sb",
+                    "limit")
+#: entries of the ``guard`` input of :func:`fan_step_function` (the loop guard's copy)
+GUARD_CONSTANTS = ("lam", "lam", "lam", "cth", "cth", "cth", "a", "a", "a", "ambient", "h",
+                   "credit", "rise", "mean_weight", "limit", "p_max", "p_max", "p_max",
+                   "gain", "gain", "gain", "exponent", "has_u")
+
+
+def guard_advance(Tg: ca.MX, sb: ca.MX, u: ca.MX, gc: ca.MX, mix: ca.MX
+                  ) -> tuple[ca.MX, ca.MX, ca.MX]:
+    """:meth:`~tcawrist.control.fan_guard.FanGuard.advance` under the applied ``u`` (finite)
+    and then :meth:`~tcawrist.control.fan_guard.FanGuard.limit`, the same arithmetic:
+    ``(temperatures, speed bound, heater limit)``; ``gc`` as :data:`GUARD_CONSTANTS` (with
+    ``has_u = 0``: no advance)."""
+    lam, cth, a_still = gc[0:3], gc[3:6], gc[6:9]
+    ta, h, credit, rise, mean_w, t_lim = gc[9], gc[10], gc[11], gc[12], gc[13], gc[14]
+    p_max, k, expo, has_u = gc[15:18], gc[18:21], gc[21], gc[22]
+    duty = ca.fmin(ca.fmax(u[3:], 0.0), 1.0)
+    up = duty > sb
+    s_end = ca.if_else(up, duty + (sb - duty) * rise, duty)
+    s_mean = ca.if_else(up, duty + (sb - duty) * mean_w, duty)
+    G = shape(ca.fmin(ca.fmax(s_mean, 0.0), 1.0), expo, LINEAR_BELOW)
+    m = 1.0 + credit * (k * ca.mtimes(mix, G))
+    a = ca.exp((((-h) * m) * lam) / cth)
+    T_next = ta + a * (Tg - ta) + ((1.0 - a) / (m * lam)) * u[:3]
+    T1 = ca.if_else(has_u > 0, T_next, Tg)
+    s1 = ca.if_else(has_u > 0, s_end, sb)
+    room = (t_lim - ta) - (T1 - ta) * a_still
+    cap = lam * room / (1.0 - a_still)
+    return T1, s1, ca.fmin(ca.fmax(cap, 0.0), p_max)
 
 
 def stage_rows(N: int) -> int:
@@ -130,7 +161,9 @@ def fan_step_function(p: int, N: int, nf: int, compiled: bool = True) -> ca.Func
     """One step's QP data of the fan NMPC (``p`` stages, ``N`` moves, ``nf`` fans).
 
     Inputs (:data:`FAN_STEP_INPUTS`): the model's temperatures ``T0`` (3, °C) and gain
-    fractions ``g0`` (nf) now, the guard copy's ``Tg0`` and ``gg0``; the moves ``U``
+    fractions ``g0`` (nf) now; the guard copy's temperatures ``Tg_prev`` and fan speed
+    bound ``sb_prev`` before the period just applied and that period's input ``u_sent``
+    (3 + nf: heater W, duties; finite), advanced here (:func:`guard_advance`); the moves ``U``
     (``n = (3 + nf) N``: heater moves then fan moves, each row-major); the reference
     ``preview`` (2 x p: ``theta``, ``phi`` in rad); the measured pose ``y``; the
     estimator's top-view ``offset`` and the disturbance filter's ``residual`` (2, rad);
@@ -139,19 +172,23 @@ def fan_step_function(p: int, N: int, nf: int, compiled: bool = True) -> ca.Func
     ``gm_g`` (3 x nf); ``stages`` (:func:`stage_rows` x p: column ``k`` holds ``free_k``,
     ``free_g,k``, ``E_k``, ``Gam_k``, ``Gam_g,k``); ``consts = (T_amb, h, T_limit,
     alpha)``; the weights ``w`` (2: ``sqrt(Q)`` in the angle unit) and ``r`` (4: ``R`` of
-    the heaters, ``R_f``); the static map's parameter vector ``p``.
+    the heaters, ``R_f``); the guard's constants ``guard`` (:data:`GUARD_CONSTANTS`) and the
+    fans' mixing ``mix`` (3 x nf); the static map's parameter vector ``p``.
 
     Outputs (:data:`FAN_STEP_OUTPUTS`): the weighted Jacobian ``J`` (2p x n: ``H = 2 J'J +
     H_reg``), the gradient ``g`` (n), the guard rows' matrix transposed ``A_T`` (n x 3p: its
     column-major buffer is ``A`` row-major), their bounds ``ub`` (3p), the predicted
     temperatures ``T`` (3 x p), the tracking ``cost`` ``e'e``, the disturbance ``bias =
-    offset + residual_next`` and the filter's ``residual_next``.
+    offset + residual_next``, the filter's ``residual_next``, and the guard copy's new
+    temperatures ``Tg``, speed bound ``sb`` and heater ``limit`` for the coming period.
     """
     n = (3 + nf) * N
     st = _stage(N, nf)
     static = static_symbolic()
-    T0, Tg0 = ca.MX.sym("T0", 3), ca.MX.sym("Tg0", 3)
-    g0, gg0 = ca.MX.sym("g0", nf), ca.MX.sym("gg0", nf)
+    T0, Tg_prev = ca.MX.sym("T0", 3), ca.MX.sym("Tg_prev", 3)
+    g0, sb_prev = ca.MX.sym("g0", nf), ca.MX.sym("sb_prev", nf)
+    u_sent = ca.MX.sym("u_sent", 3 + nf)
+    gc, mix = ca.MX.sym("guard", len(GUARD_CONSTANTS)), ca.MX.sym("mix", 3, nf)
     U = ca.MX.sym("U", n)
     pv = ca.MX.sym("preview", 2, p)
     y, off, res = ca.MX.sym("y", 2), ca.MX.sym("offset", 2), ca.MX.sym("residual", 2)
@@ -164,6 +201,9 @@ def fan_step_function(p: int, N: int, nf: int, compiled: bool = True) -> ca.Func
     w, r = ca.MX.sym("w", 2), ca.MX.sym("r", 4)
     par = ca.MX.sym("p", static.size1_in(1))
     ta, alpha = c[0], c[3]
+    # the guard copy: advanced with the applied input, its fan speed bound as gain fraction
+    Tg0, sb, limit = guard_advance(Tg_prev, sb_prev, u_sent, gc, mix)
+    gg0 = ca.fmin(ca.fmax(sb, 0.0), 1.0) ** gc[21]
     # output disturbance: measured minus modelled top view now, low-pass filtered
     z0 = static(T0, par)[1]
     z_meas = ca.vertcat(y[0] * ca.cos(y[1]), y[0] * ca.sin(y[1]))
@@ -191,10 +231,10 @@ def fan_step_function(p: int, N: int, nf: int, compiled: bool = True) -> ca.Func
     g = 2 * ca.mtimes(JT, r0) - 2 * prev
     cost = ca.dot(e, e)
     f = ca.Function(f"fan_nmpc_step_p{p}_n{N}_f{nf}",
-                    [T0, g0, Tg0, gg0, U, pv, y, off, res, up, lam, cth, lam_g, cth_g, gm,
-                     gm_g, stages, c, w, r, par],
+                    [T0, g0, Tg_prev, sb_prev, u_sent, U, pv, y, off, res, up, lam, cth,
+                     lam_g, cth_g, gm, gm_g, stages, c, w, r, gc, mix, par],
                     [J, g, ca.horzcat(*As), ca.vertcat(*ubs), ca.horzcat(*Ts), cost, bias,
-                     res_new],
+                     res_new, Tg0, sb, limit],
                     list(FAN_STEP_INPUTS), list(FAN_STEP_OUTPUTS))
     if not compiled:
         return f

@@ -17,8 +17,15 @@ Backends (:class:`~tcawrist.control.nmpc_config.QpSolver`):
   matrix that changes every solve (the fan NMPC's linearised guard rows) is replaced in
   place (:meth:`DenseQp.set_matrix`): the bounds-only workspace, which has no ``A``, is
   kept, and the full one is updated (``daqp.Model.update(A=...)``) only when it is next
-  needed. Where the ``daqp`` package is not installed, this falls back to ``casadi_daqp``
-  (same solver, same solutions) with a warning.
+  needed. With many rows of which few are ever active (``DenseQp(..., rows=K)``: the fan
+  NMPC's 90 guard rows, at most a few active), a solve keeps one workspace with ``K``
+  slots for rows of ``A`` instead: the rows active at the last solution stay in their
+  slots, the rows the solution violates are put into free ones and the QP is solved again
+  (the data updated in place, no new factorisation of ``H``) until no other row is
+  violated; the optimum of a relaxation that is feasible is the full optimum. Where more
+  than ``K`` rows would be needed, it solves with all rows. Where the
+  ``daqp`` package is not installed, this falls back to ``casadi_daqp`` (same solver, same
+  solutions) with a warning.
 * ``casadi_daqp``: DAQP through CasADi's conic interface, rebuilt every call (~60 µs on
   the NMPC's QP); ``qpoases``: qpOASES (dense) the same way. Both are called through
   preallocated buffers (CasADi's ordinary Python call would spend ~0.5 ms converting the
@@ -117,7 +124,7 @@ class _CasadiBackend:
 class _DaqpBackend:
     """The ``daqp`` package, workspaces kept between solves (see the module docstring)."""
 
-    def __init__(self, n: int, m: int) -> None:
+    def __init__(self, n: int, m: int, rows: int = 0) -> None:
         assert _daqp is not None
         self.n, self.m = n, m
         # buffers handed to DAQP once; it keeps pointers to them (no copies per solve)
@@ -135,8 +142,18 @@ class _DaqpBackend:
         self._hot = False
         #: ``_A`` changed since the full workspace last saw it (:meth:`set_matrix`)
         self._A_new = False
-        #: solves that needed the full problem (diagnostics)
+        #: solves that needed rows of A (diagnostics)
         self.full_solves = 0
+        # the slots of rows of A (rows mode): slot i holds row _slot_row[i] (-1: none, then
+        # the unit row e_0 with infinite bounds)
+        self._k = rows if 0 < rows < m else 0
+        k = self._k
+        self._sA = np.zeros((k, n))
+        self._sA[:, :1] = 1.0
+        self._sbu = np.full(n + k, np.inf)
+        self._sbl = np.full(n + k, -np.inf)
+        self._slot_row = np.full(k, -1)
+        self._sub: _daqp.Model | None = None
 
     def set_constant(self, A: np.ndarray, lbx: np.ndarray, ubx: np.ndarray) -> None:
         self._A[...] = np.reshape(A, self._A.shape)
@@ -144,7 +161,13 @@ class _DaqpBackend:
         self._box_u[...] = ubx
         self._bl[:self.n] = lbx
         self._bu[:self.n] = ubx
-        self._box = self._full = None  # set up again with the new data
+        self._sbl[:self.n] = lbx
+        self._sbu[:self.n] = ubx
+        self._sbu[self.n:] = np.inf
+        self._sA[...] = 0.0
+        self._sA[:, :1] = 1.0
+        self._slot_row[...] = -1
+        self._box = self._full = self._sub = None  # set up again with the new data
         self._hot = False
 
     def set_matrix(self, A: np.ndarray) -> None:
@@ -154,7 +177,7 @@ class _DaqpBackend:
     def _run(self, model: _daqp.Model) -> tuple[np.ndarray, dict]:
         x, _, exitflag, info = model.solve()
         if exitflag < 1 or not math.isfinite(x.sum()):  # a NaN or inf anywhere: sum not finite
-            self._box = self._full = None  # a failed workspace is not reused
+            self._box = self._full = self._sub = None  # a failed workspace is not reused
             raise QpError(f"daqp: exit flag {exitflag}"
                           + (" (infeasible)" if exitflag == -1 else ""))
         return x, info
@@ -170,8 +193,52 @@ class _DaqpBackend:
               x0: np.ndarray) -> QpResult:  # noqa: ARG002 - DAQP keeps its working set
         np.copyto(self._H, H)
         np.copyto(self._f, g)  # non-finite data shows as a failure or a non-finite x
+        if self._k:
+            return self._solve_rows(ub_a)
+        return self._solve_full(ub_a, 0, not self._hot)
+
+    def _solve_rows(self, ub_a: np.ndarray) -> QpResult:
+        """Rows mode (module docstring): the rows in the slots, others added as violated."""
+        n, sA, sbu, rows = self.n, self._sA, self._sbu, self._slot_row
+        used = np.flatnonzero(rows >= 0)
+        if used.size:  # the slots' rows with this solve's data
+            sA[used] = self._A[rows[used]]
+            sbu[n + used] = ub_a[rows[used]]
+        if self._sub is None:
+            self._sub = self._setup(sA, sbu, self._sbl)
+        elif self._sub.update(H=self._H, f=self._f, A=sA, bupper=sbu) < 0:
+            self._sub = None
+            raise QpError("daqp: update failed (H not positive definite?)")
         iterations = 0
-        if not self._hot:
+        while True:
+            x, info = self._run(self._sub)
+            iterations += int(info["iterations"])
+            ax = self._ax
+            np.matmul(self._A, x, out=ax)
+            ax -= ub_a
+            ax[rows[rows >= 0]] = -np.inf  # in the QP (within DAQP's tolerance)
+            new = np.flatnonzero(ax > ACCEPT_TOL)
+            lam = info["lam"][n:]
+            if not new.size:
+                break
+            free = np.flatnonzero((rows < 0) | (lam == 0.0))
+            if new.size > free.size:  # more rows than slots: all of them
+                return self._solve_full(ub_a, iterations, False)
+            new = new[np.argsort(-ax[new])]
+            slots = free[:new.size]
+            rows[slots] = new
+            sA[slots] = self._A[new]
+            sbu[n + slots] = ub_a[new]
+            if self._sub.update(A=sA, bupper=sbu) < 0:
+                self._sub = None
+                raise QpError("daqp: update failed")
+        if np.any(lam != 0.0):
+            self.full_solves += 1
+        return QpResult(x=x, iterations=iterations)
+
+    def _solve_full(self, ub_a: np.ndarray, iterations: int, box_first: bool) -> QpResult:
+        """The bounds-only try (``box_first``), then the problem with every row of A."""
+        if box_first:
             if self._box is None:
                 self._box = self._setup(self._A[:0], self._box_u, self._box_l)
             elif self._box.update(H=self._H, f=self._f) < 0:
@@ -206,6 +273,10 @@ class DenseQp:
         Number of variables and of general (``A x <= ub``) constraints.
     solver
         Which solver (:class:`~tcawrist.control.nmpc_config.QpSolver`).
+    rows
+        ``daqp`` backend: solve with at most this many rows of ``A`` in the workspace (the
+        rows active at the last solution and those violated, module docstring); 0
+        (default): the bounds-only try, then all rows.
 
     Attributes
     ----------
@@ -214,12 +285,13 @@ class DenseQp:
         ``"casadi:qpoases"``.
     """
 
-    def __init__(self, n: int, m: int, solver: QpSolver = QpSolver.DAQP) -> None:
+    def __init__(self, n: int, m: int, solver: QpSolver = QpSolver.DAQP, *,
+                 rows: int = 0) -> None:
         global _warned_fallback
         self.n, self.m, self.solver = n, m, QpSolver(solver)
         self._impl: _DaqpBackend | _CasadiBackend
         if self.solver is QpSolver.DAQP and _daqp is not None:
-            self._impl, self.backend = _DaqpBackend(n, m), "daqp"
+            self._impl, self.backend = _DaqpBackend(n, m, rows), "daqp"
         else:
             if self.solver is QpSolver.DAQP and not _warned_fallback:
                 warnings.warn("the daqp package is not installed: DAQP runs through CasADi's "
