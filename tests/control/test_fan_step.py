@@ -136,15 +136,17 @@ def test_the_compiled_speed_step_is_the_fan_models(spin_up: float) -> None:
     assert (e > 0) == (spin_up > 0)
 
 
-def test_set_matrix_solves_as_setting_the_qp_up_again() -> None:
+@pytest.mark.parametrize("rows", [0, 3])
+def test_set_matrix_solves_as_setting_the_qp_up_again(rows: int) -> None:
     """Replacing A in place (workspaces and working set kept) gives the solutions of a QP
-    set up from scratch, with and without active rows."""
+    set up from scratch, with and without active rows; with ``rows`` slots too, where rows
+    are added to the slots and where more are needed than there are slots."""
     rng = np.random.default_rng(5)
     n, m = 12, 8
-    kept, fresh = DenseQp(n, m), DenseQp(n, m)
+    kept, fresh = DenseQp(n, m, rows=rows), DenseQp(n, m)
     lbx, ubx = np.zeros(n), np.ones(n)
     kept.set_constant(np.zeros((m, n)), lbx, ubx)
-    active = 0
+    active = many = 0
     for _ in range(30):
         M = rng.normal(size=(n, n))
         H = M @ M.T + n * np.eye(n)
@@ -156,8 +158,10 @@ def test_set_matrix_solves_as_setting_the_qp_up_again() -> None:
         x0 = fresh.solve(H, g, A, ub, lbx, ubx, np.zeros(n)).x
         np.testing.assert_allclose(x, x0, rtol=1e-9, atol=1e-11)
         assert np.all(A @ x <= ub + 1e-9) and np.all((x >= -1e-12) & (x <= 1 + 1e-12))
-        active += bool(np.any(A @ x > ub - 1e-9))
-    assert 5 < active < 30  # both kinds of solve
+        n_active = int(np.sum(A @ x > ub - 1e-9))
+        active += n_active > 0
+        many += n_active > 3
+    assert 5 < active < 30 and many > 0  # all kinds of solve
     with pytest.raises(ValueError, match="want A"):
         kept.set_matrix(np.zeros((m + 1, n)))
     with pytest.raises(ValueError, match="set_constant first"):
