@@ -178,11 +178,13 @@ def _closed_loop(fan: FanParams, compiled: bool | str, failure=None):  # noqa: A
     return run_closed_loop(ctrl, plant, ref, sc.run_duration_s, x0=x0), ctrl
 
 
-@pytest.mark.parametrize("fan", FANS, ids=IDS)
-def test_closed_loop_of_the_one_call_equals_the_numpy_reference(fan: FanParams) -> None:
+def test_closed_loop_of_the_one_call_equals_the_numpy_reference() -> None:
     """The same inputs within 1e-9 W (and duty), the same statuses, with failures injected
-    (fallbacks, then the plan picked up again); with three fans the guard rows are active;
-    the interpreted call gives the same loop."""
+    (fallbacks, then the plan picked up again), the guard rows active; the interpreted call
+    gives the same loop. (Three coupled fans only: a closed loop of the shared fan would
+    compile its plant's library for the default suite; its QP data are tested above.)"""
+    fan = FANS[0]
+
     def failure(t: float) -> bool:
         return 22.0 <= t < 23.0
 
@@ -192,7 +194,6 @@ def test_closed_loop_of_the_one_call_equals_the_numpy_reference(fan: FanParams) 
     np.testing.assert_allclose(fast.u, ref.u, rtol=0, atol=1e-9)
     assert list(fast.status) == list(ref.status)
     assert Status.FALLBACK_SHIFTED in set(fast.status)
-    if fan.placement is FanPlacement.PER_TCA:
-        assert ctrl.qp._impl.full_solves > 20  # the guard rows mattered
+    assert ctrl.qp._impl.full_solves > 20  # the guard rows mattered
     interp, _ = _closed_loop(fan, "interpreted", failure)
     np.testing.assert_allclose(interp.u, fast.u, rtol=0, atol=1e-9)
