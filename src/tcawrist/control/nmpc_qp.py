@@ -1,8 +1,9 @@
 """Dense QP of one SQP iteration.
 
 ``min 1/2 x' H x + g' x  s.t.  lbx <= x <= ubx,  A x <= ub_a``, all dense, of a fixed size;
-``A``, ``lbx`` and ``ubx`` are set once (:meth:`DenseQp.set_constant`), ``H``, ``g`` and
-``ub_a`` change every solve. Backends (:class:`~tcawrist.control.nmpc_config.QpSolver`):
+``A``, ``lbx`` and ``ubx`` are set once (:meth:`DenseQp.set_constant`; ``A`` alone may be
+replaced with :meth:`DenseQp.set_matrix`), ``H``, ``g`` and ``ub_a`` change every solve.
+Backends (:class:`~tcawrist.control.nmpc_config.QpSolver`):
 
 * ``daqp`` (default): the ``daqp`` package's :class:`daqp.Model`, a workspace set up once
   and updated in place, so that each solve refactors only what changed and starts from the
@@ -12,7 +13,17 @@
   ~20 µs more) and accepts its solution when it satisfies ``A x <= ub_a`` within
   :data:`ACCEPT_TOL`: the full problem's feasible set is a subset of the relaxed one's, so
   a feasible relaxed optimum is the full optimum (the same ``x``). Otherwise, and in the
-  next solves while a row of ``A`` stays active, it solves the full problem. Where the
+  next solves while a row of ``A`` stays active, it solves the full problem. A constraint
+  matrix that changes every solve (the fan NMPC's linearised guard rows) is replaced in
+  place (:meth:`DenseQp.set_matrix`): the bounds-only workspace, which has no ``A``, is
+  kept, and the full one is updated (``daqp.Model.update(A=...)``) only when it is next
+  needed. With many rows of which few are ever active (``DenseQp(..., rows=K)``: the fan
+  NMPC's 90 guard rows, at most a few active), a solve keeps one workspace with ``K``
+  slots for rows of ``A`` instead: the rows active at the last solution stay in their
+  slots, the rows the solution violates are put into free ones and the QP is solved again
+  (the data updated in place, no new factorisation of ``H``) until no other row is
+  violated; the optimum of a relaxation that is feasible is the full optimum. Where more
+  than ``K`` rows would be needed, it solves with all rows. Where the
   ``daqp`` package is not installed, this falls back to ``casadi_daqp`` (same solver, same
   solutions) with a warning.
 * ``casadi_daqp``: DAQP through CasADi's conic interface, rebuilt every call (~60 µs on
@@ -89,6 +100,9 @@ class _CasadiBackend:
         for key, val in (("a", A), ("lbx", lbx), ("ubx", ubx)):
             ins[i[key]][...] = np.reshape(val, ins[i[key]].shape)
 
+    def set_matrix(self, A: np.ndarray) -> None:
+        self._call.inputs[self._i["a"]][...] = A
+
     def solve(self, H: np.ndarray, g: np.ndarray, ub_a: np.ndarray,
               x0: np.ndarray) -> QpResult:
         ins, i = self._call.inputs, self._i
@@ -110,7 +124,7 @@ class _CasadiBackend:
 class _DaqpBackend:
     """The ``daqp`` package, workspaces kept between solves (see the module docstring)."""
 
-    def __init__(self, n: int, m: int) -> None:
+    def __init__(self, n: int, m: int, rows: int = 0) -> None:
         assert _daqp is not None
         self.n, self.m = n, m
         # buffers handed to DAQP once; it keeps pointers to them (no copies per solve)
@@ -126,8 +140,20 @@ class _DaqpBackend:
         self._full: _daqp.Model | None = None
         #: a row of A was active in the last full solve: skip the bounds-only try
         self._hot = False
-        #: solves that needed the full problem (diagnostics)
+        #: ``_A`` changed since the full workspace last saw it (:meth:`set_matrix`)
+        self._A_new = False
+        #: solves that needed rows of A (diagnostics)
         self.full_solves = 0
+        # the slots of rows of A (rows mode): slot i holds row _slot_row[i] (-1: none, then
+        # the unit row e_0 with infinite bounds)
+        self._k = rows if 0 < rows < m else 0
+        k = self._k
+        self._sA = np.zeros((k, n))
+        self._sA[:, :1] = 1.0
+        self._sbu = np.full(n + k, np.inf)
+        self._sbl = np.full(n + k, -np.inf)
+        self._slot_row = np.full(k, -1)
+        self._sub: _daqp.Model | None = None
 
     def set_constant(self, A: np.ndarray, lbx: np.ndarray, ubx: np.ndarray) -> None:
         self._A[...] = np.reshape(A, self._A.shape)
@@ -135,13 +161,23 @@ class _DaqpBackend:
         self._box_u[...] = ubx
         self._bl[:self.n] = lbx
         self._bu[:self.n] = ubx
-        self._box = self._full = None  # set up again with the new data
+        self._sbl[:self.n] = lbx
+        self._sbu[:self.n] = ubx
+        self._sbu[self.n:] = np.inf
+        self._sA[...] = 0.0
+        self._sA[:, :1] = 1.0
+        self._slot_row[...] = -1
+        self._box = self._full = self._sub = None  # set up again with the new data
         self._hot = False
+
+    def set_matrix(self, A: np.ndarray) -> None:
+        np.copyto(self._A, A)  # the bounds-only workspace has no A: it stays as it is
+        self._A_new = True
 
     def _run(self, model: _daqp.Model) -> tuple[np.ndarray, dict]:
         x, _, exitflag, info = model.solve()
         if exitflag < 1 or not math.isfinite(x.sum()):  # a NaN or inf anywhere: sum not finite
-            self._box = self._full = None  # a failed workspace is not reused
+            self._box = self._full = self._sub = None  # a failed workspace is not reused
             raise QpError(f"daqp: exit flag {exitflag}"
                           + (" (infeasible)" if exitflag == -1 else ""))
         return x, info
@@ -157,8 +193,52 @@ class _DaqpBackend:
               x0: np.ndarray) -> QpResult:  # noqa: ARG002 - DAQP keeps its working set
         np.copyto(self._H, H)
         np.copyto(self._f, g)  # non-finite data shows as a failure or a non-finite x
+        if self._k:
+            return self._solve_rows(ub_a)
+        return self._solve_full(ub_a, 0, not self._hot)
+
+    def _solve_rows(self, ub_a: np.ndarray) -> QpResult:
+        """Rows mode (module docstring): the rows in the slots, others added as violated."""
+        n, sA, sbu, rows = self.n, self._sA, self._sbu, self._slot_row
+        used = np.flatnonzero(rows >= 0)
+        if used.size:  # the slots' rows with this solve's data
+            sA[used] = self._A[rows[used]]
+            sbu[n + used] = ub_a[rows[used]]
+        if self._sub is None:
+            self._sub = self._setup(sA, sbu, self._sbl)
+        elif self._sub.update(H=self._H, f=self._f, A=sA, bupper=sbu) < 0:
+            self._sub = None
+            raise QpError("daqp: update failed (H not positive definite?)")
         iterations = 0
-        if not self._hot:
+        while True:
+            x, info = self._run(self._sub)
+            iterations += int(info["iterations"])
+            ax = self._ax
+            np.matmul(self._A, x, out=ax)
+            ax -= ub_a
+            ax[rows[rows >= 0]] = -np.inf  # in the QP (within DAQP's tolerance)
+            new = np.flatnonzero(ax > ACCEPT_TOL)
+            lam = info["lam"][n:]
+            if not new.size:
+                break
+            free = np.flatnonzero((rows < 0) | (lam == 0.0))
+            if new.size > free.size:  # more rows than slots: all of them
+                return self._solve_full(ub_a, iterations, False)
+            new = new[np.argsort(-ax[new])]
+            slots = free[:new.size]
+            rows[slots] = new
+            sA[slots] = self._A[new]
+            sbu[n + slots] = ub_a[new]
+            if self._sub.update(A=sA, bupper=sbu) < 0:
+                self._sub = None
+                raise QpError("daqp: update failed")
+        if np.any(lam != 0.0):
+            self.full_solves += 1
+        return QpResult(x=x, iterations=iterations)
+
+    def _solve_full(self, ub_a: np.ndarray, iterations: int, box_first: bool) -> QpResult:
+        """The bounds-only try (``box_first``), then the problem with every row of A."""
+        if box_first:
             if self._box is None:
                 self._box = self._setup(self._A[:0], self._box_u, self._box_l)
             elif self._box.update(H=self._H, f=self._f) < 0:
@@ -174,9 +254,11 @@ class _DaqpBackend:
         self._bu[self.n:] = ub_a
         if self._full is None:
             self._full = self._setup(self._A, self._bu, self._bl)
-        elif self._full.update(H=self._H, f=self._f, bupper=self._bu) < 0:
+        elif self._full.update(H=self._H, f=self._f, A=self._A if self._A_new else None,
+                               bupper=self._bu) < 0:
             self._full = None
             raise QpError("daqp: update failed (H not positive definite?)")
+        self._A_new = False
         x, info = self._run(self._full)
         self._hot = bool(np.any(info["lam"][self.n:] != 0.0))
         return QpResult(x=x, iterations=iterations + int(info["iterations"]))
@@ -191,6 +273,10 @@ class DenseQp:
         Number of variables and of general (``A x <= ub``) constraints.
     solver
         Which solver (:class:`~tcawrist.control.nmpc_config.QpSolver`).
+    rows
+        ``daqp`` backend: solve with at most this many rows of ``A`` in the workspace (the
+        rows active at the last solution and those violated, module docstring); 0
+        (default): the bounds-only try, then all rows.
 
     Attributes
     ----------
@@ -199,12 +285,13 @@ class DenseQp:
         ``"casadi:qpoases"``.
     """
 
-    def __init__(self, n: int, m: int, solver: QpSolver = QpSolver.DAQP) -> None:
+    def __init__(self, n: int, m: int, solver: QpSolver = QpSolver.DAQP, *,
+                 rows: int = 0) -> None:
         global _warned_fallback
         self.n, self.m, self.solver = n, m, QpSolver(solver)
         self._impl: _DaqpBackend | _CasadiBackend
         if self.solver is QpSolver.DAQP and _daqp is not None:
-            self._impl, self.backend = _DaqpBackend(n, m), "daqp"
+            self._impl, self.backend = _DaqpBackend(n, m, rows), "daqp"
         else:
             if self.solver is QpSolver.DAQP and not _warned_fallback:
                 warnings.warn("the daqp package is not installed: DAQP runs through CasADi's "
@@ -224,6 +311,22 @@ class DenseQp:
                              f"({self.n},); got {A.shape}, {np.shape(lbx)}, {np.shape(ubx)}")
         self._impl.set_constant(A, np.asarray(lbx, float), np.asarray(ubx, float))
         self._constant = True
+
+    def set_matrix(self, A: np.ndarray) -> None:
+        """Replace the constraint matrix only (after :meth:`set_constant`), keeping the bounds
+        and the solver's workspaces and working set (module docstring).
+
+        Parameters
+        ----------
+        A
+            Constraint matrix (m x n); copied.
+        """
+        if not self._constant:
+            raise ValueError("DenseQp.set_matrix: call set_constant first")
+        if np.shape(A) != (self.m, self.n):
+            raise ValueError(f"DenseQp.set_matrix: want A ({self.m}, {self.n}), got "
+                             f"{np.shape(A)}")
+        self._impl.set_matrix(A)
 
     def solve(self, H: np.ndarray, g: np.ndarray, A: np.ndarray | None, ub_a: np.ndarray,
               lbx: np.ndarray | None, ubx: np.ndarray | None, x0: np.ndarray) -> QpResult:
