@@ -77,7 +77,8 @@ from tcawrist.model.thermal import ThermalStep, thermal_constants
 from tcawrist.model.wrist import WristModel
 from tcawrist.params import WristParams
 
-__all__ = ["FanNmpcConfig", "FanNmpcController", "lag_matrix", "HORIZON_TIME_CONSTANTS"]
+__all__ = ["FanNmpcConfig", "FanNmpcController", "lag_matrix", "growing_move_blocks",
+           "HORIZON_TIME_CONSTANTS"]
 
 
 @dataclass(frozen=True)
@@ -87,11 +88,18 @@ class FanNmpcConfig:
     Attributes
     ----------
     step_s, prediction_steps, control_steps
-        Grid step ``h`` (s), prediction horizon ``p`` and control horizon ``N <= p``
-        (heater and fan moves alike; held after ``N``). ``step_s = None`` (default) scales
+        Grid step ``h`` (s), prediction horizon ``p`` and number of moves ``N <= p`` (heater
+        and fan moves alike, see ``move_blocks``). ``step_s = None`` (default) scales
         the horizon with the fans: ``p h = 1.2 C_th / (lambda (1 + g_max / 2))``, 1.2 time
         constants at half the fans' gain (0.41 s for `calibrated` with ``g_max = 1.5``,
         0.53 s with 0.7; docs/fans.md, "Grid").
+    move_blocks
+        Lengths in stages of the ``control_steps`` moves (move blocking), e.g.
+        ``(1,) * N`` for moves of one stage each, the last held to the end of the horizon.
+        ``None`` (default): lengths growing linearly over the whole horizon
+        (:func:`growing_move_blocks`: 1, 2, 3, 3, 4, 5, 6, 6 stages for 8 moves over 30),
+        so that the plan reaches the end of the horizon with few variables (docs/fans.md,
+        "Moves").
     q_weight, r_weight, s_weight, angle_unit
         Tracking, heater variation and heater magnitude weights, as
         :class:`~tcawrist.control.nmpc_config.NmpcConfig`.
@@ -123,7 +131,8 @@ class FanNmpcConfig:
 
     step_s: float | None = None
     prediction_steps: int = 30
-    control_steps: int = 10
+    control_steps: int = 8
+    move_blocks: tuple[int, ...] | None = None
     q_weight: tuple[float, float] = (25.0, 25.0)
     r_weight: tuple[float, float, float] = (0.5, 0.5, 0.5)
     s_weight: tuple[float, float, float] = (0.1, 0.1, 0.1)
@@ -153,6 +162,19 @@ class FanNmpcConfig:
         if self.prediction_steps < 1 or not 1 <= self.control_steps <= self.prediction_steps:
             raise ValueError("FanNmpcConfig: need 1 <= control_steps <= prediction_steps, got "
                              f"N = {self.control_steps}, p = {self.prediction_steps}")
+        if self.move_blocks is not None:
+            blocks = tuple(self.move_blocks)
+            if (len(blocks) != self.control_steps
+                    or any(not isinstance(b, int) or b < 1 for b in blocks)
+                    or sum(blocks[:-1]) >= self.prediction_steps):
+                raise ValueError(f"FanNmpcConfig.move_blocks: need control_steps = "
+                                 f"{self.control_steps} lengths >= 1 (stages) that start "
+                                 f"inside the p = {self.prediction_steps} stages, got "
+                                 f"{self.move_blocks!r}")
+            object.__setattr__(self, "move_blocks", blocks)
+        else:
+            object.__setattr__(self, "move_blocks", growing_move_blocks(
+                self.prediction_steps, self.control_steps))
         for name, n in (("q_weight", 2), ("r_weight", 3), ("s_weight", 3)):
             w = getattr(self, name)
             if len(w) != n or any(not v >= 0 for v in w):
@@ -190,6 +212,24 @@ class FanNmpcConfig:
 
 #: Horizon of the scaled grid, in time constants at half the fans' gain.
 HORIZON_TIME_CONSTANTS = 1.2
+
+
+def growing_move_blocks(p: int, N: int) -> tuple[int, ...]:
+    """Lengths (stages) of ``N`` moves over ``p`` stages growing linearly: one stage each,
+    and the ``p - N`` others shared in proportion to ``j`` (the first move stays one stage
+    long), rounded by largest remainders so that they sum to ``p``."""
+    if not 1 <= N <= p:
+        raise ValueError(f"growing_move_blocks: need 1 <= N <= p, got N = {N}, p = {p}")
+    if N == 1:
+        return (p,)
+    extra = p - N  # stages beyond one per move
+    w = np.arange(N, dtype=float)
+    share = extra * w / w.sum()
+    base = np.floor(share).astype(int)
+    rest = extra - int(base.sum())
+    order = np.argsort(-(share - base), kind="stable")  # ties: the earlier move first
+    base[order[:rest]] += 1
+    return tuple(int(b) + 1 for b in base)
 #: Rows of the guard constraints the QP's workspace holds at once (``DenseQp(rows=...)``;
 #: at most 7 are active at once on the twin's circles; more fall back to all rows).
 QP_ROWS = 12
@@ -330,8 +370,11 @@ class FanNmpcController:
             conductance_rate_std=0.004, thermal_mass_rate_std=0.004,
             compiled=compiled is not False)
         # move blocking and the fans' lags over the grid
+        blocks = cfg.move_blocks
+        #: first stage of each move
+        self.move_starts = np.concatenate([[0], np.cumsum(blocks[:-1])]).astype(int)
         E1 = np.zeros((p, N))
-        E1[np.arange(p), np.minimum(np.arange(p), N - 1)] = 1.0
+        E1[np.arange(p), np.searchsorted(self.move_starts, np.arange(p), side="right") - 1] = 1
         self.E1 = E1
         gains, mix = fan.channel_gains, fan.mixing
         Gam, free = lag_matrix(h, fan.spin_up_s, p)
@@ -368,6 +411,7 @@ class FanNmpcController:
         self._lbx = np.zeros(self.n)
         self.preview_times = h * np.arange(1, p + 1)
         self.realtime = False
+        self._time_bound: float | None = None
         self._shift_rows: dict[float, np.ndarray] = {}
         if compiled is not False:
             self._init_step(fan_step_function(p, N, nf, compiled is True))
@@ -423,11 +467,44 @@ class FanNmpcController:
         """Start the estimate (and the guard copy) from ``temperatures`` (°C)."""
         self.estimator.reset(np.asarray(temperatures, float))
         self.guard.reset(np.asarray(temperatures, float))
+        self._relax_copy()
+
+    def guard_time_scale(self) -> float | None:
+        """The bound given to :meth:`set_guard_time_scale`, which the loop hands to its
+        guard every period; None (the default): the guard's own model."""
+        return self._time_bound
+
+    def set_guard_time_scale(self, time_scale: float | None) -> None:
+        """Relax the guard by a known upper bound on the plant's still-air thermal time
+        constant relative to the model's (e.g. from an identification of the rig), as
+        :meth:`~tcawrist.control.safety.ThermalGuard.set_time_scale` does: the loop's guard
+        (through :meth:`guard_time_scale`), the controller's copy and the guard the plan
+        stays inside alike; the fans stay credited at ``guard_credit``. The bound must hold
+        for the plant (the guard's safety rests on it); ``None`` returns to the guard's own
+        model. Kept over :meth:`reset`. Between steps: the copy advances the period just
+        applied with its previous model first, as the loop's guard did."""
+        self._time_bound = None if time_scale is None else float(time_scale)
+        g = self.guard
+        if not g.time_scale_changes(self._time_bound):
+            return
+        if self._u_sent is not None and not self._copy_advanced:
+            g.advance(self._u_sent)  # the period the loop's guard advanced with its old model
+            self._copy_advanced = True
+        self._relax_copy()
+
+    def _relax_copy(self) -> None:
+        """The copy of the guard and the planned guard at :meth:`guard_time_scale`."""
+        self.guard.set_time_scale(self._time_bound)
+        self._guard_lam = self.thermal.lam * self.guard.active_conductance_scale
+        if self.compiled is not False and hasattr(self, "_in"):
+            self._in["lam_g"][:] = self._guard_lam
 
     def reset(self) -> None:
         """Forget the plan, the estimates and the last input."""
         self.estimator.reset()
         self.guard.reset()
+        self._copy_advanced = False
+        self._relax_copy()
         self._plan: np.ndarray | None = None  # moves (N x (3 + nf)): P then w
         self._plan_t = 0.0
         self._u_sent: np.ndarray | None = None
@@ -447,8 +524,8 @@ class FanNmpcController:
         # period (remembered, at most 256 of them)
         rows = self._shift_rows.get(elapsed)
         if rows is None:
-            idx = np.floor((elapsed + h * np.arange(self.N)) / h + 1e-9).astype(int)
-            rows = np.minimum(idx, self.N - 1)
+            idx = np.floor((elapsed + h * self.move_starts) / h + 1e-9).astype(int)
+            rows = np.searchsorted(self.move_starts, idx, side="right") - 1
             if len(self._shift_rows) >= 256:
                 self._shift_rows.clear()
             self._shift_rows[elapsed] = rows
@@ -610,7 +687,10 @@ class FanNmpcController:
             raise ValueError(f"FanNmpcController: Reference.preview must have shape ({p}, 2),"
                              f" got {np.shape(reference.preview)}")
         u_sent = self._u_sent
-        if u_sent is not None and not (fast and all(map(math.isfinite, u_sent.tolist()))):
+        if self._copy_advanced:  # by set_guard_time_scale
+            self._copy_advanced = False
+            u_guard = None
+        elif u_sent is not None and not (fast and all(map(math.isfinite, u_sent.tolist()))):
             self.guard.advance(u_sent)  # numpy (the one call advances finite inputs)
             u_guard = None
         else:

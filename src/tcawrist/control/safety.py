@@ -163,14 +163,21 @@ class ThermalGuard:
         plant's temperature and the new model goes on from there. A tighter model is taken at
         once, a looser one only once it moved by more than 1 %.
         """
-        g = relaxed_conductance_scale(self.conductance_scale, self.thermal_mass_scale,
-                                      time_scale)
-        cur = self.active_conductance_scale
-        if g < cur or g > cur * 1.01:
+        if self.time_scale_changes(time_scale):
+            g = relaxed_conductance_scale(self.conductance_scale, self.thermal_mass_scale,
+                                          time_scale)
             nominal = self._nominal
             self.thermal = ThermalStep(nominal.lam * g, nominal.c_th * self.thermal_mass_scale,
                                        nominal.ambient, self.dt)
             self.active_conductance_scale = g
+
+    def time_scale_changes(self, time_scale: float | None) -> bool:
+        """Whether :meth:`set_time_scale` with ``time_scale`` would change the guard's model
+        (a tighter one at once, a looser one by more than 1 %)."""
+        g = relaxed_conductance_scale(self.conductance_scale, self.thermal_mass_scale,
+                                      time_scale)
+        cur = self.active_conductance_scale
+        return g < cur or g > cur * 1.01
 
     def set_power_limits(self, upper_W: Any) -> None:
         """Lower the per-channel power limit to what the plant can apply (W)."""
