@@ -69,6 +69,19 @@ MUTATIONS = [
      "return 1.0 + self.credit * self.fan.fan_gain(mean_speed)",
      "return 1.0 + 1.0 * self.fan.fan_gain(mean_speed)",
      ["tests/control/test_fan_guard.py::test_the_credit_is_what_keeps_weak_fans_safe"]),
+    ("the fan NMPC plans inside its guard's unrelaxed model", "src/tcawrist/control/fan_nmpc.py",
+     '            self._in["lam_g"][:] = self._guard_lam\n', "            pass\n",
+     ["tests/control/test_fan_moves.py::"
+      "test_a_known_bound_relaxes_both_guards_alike_and_stays_safe"]),
+    ("the fan NMPC's copy advances the last period with the new bound",
+     "src/tcawrist/control/fan_nmpc.py",
+     "            g.advance(self._u_sent)  # the period the loop's guard advanced with its old"
+     " model\n            self._copy_advanced = True", "            pass",
+     ["tests/control/test_fan_moves.py::"
+      "test_a_bound_set_between_steps_keeps_the_copy_equal_to_the_loops_guard"]),
+    ("the QP's row slots give up rows added in the same solve (a cycle)",
+     "src/tcawrist/control/nmpc_qp.py", "            pinned[slots] = True\n", "",
+     ["tests/control/test_fan_moves.py::test_the_qp_row_slots_never_cycle"]),
     ("reproduce replaces an earlier report", "src/tcawrist/cli/reproduce.py",
      "overwrite=overwrite)\n        except OutputError",
      "overwrite=True)\n        except OutputError",

@@ -134,3 +134,32 @@ def test_a_bound_set_between_steps_keeps_the_copy_equal_to_the_loops_guard(fan_p
         loop_guard.advance(u)
     assert loop_guard.active_conductance_scale == pytest.approx(1.25)
     assert float(np.max(loop_guard.temperatures)) > 60.0  # it heated: the models differ
+
+
+def test_the_qp_row_slots_never_cycle() -> None:
+    """A QP whose violated rows outnumber what the slots can take one pass at a time (seen
+    on the 0.126 Hz circle with g_max = 0.7: an inactive row given up for a violated one came
+    back violated, for ever): rows put in a slot stay for the rest of the solve, so a solve
+    takes at most as many passes as there are slots and ends with the full problem's
+    solution."""
+    import tcawrist.control.nmpc_qp as q
+
+    passes: list[int] = []
+    orig = q._DaqpBackend._solve_rows
+
+    def counted(self, ub):
+        out = orig(self, ub)
+        passes.append(self.last_passes)
+        return out
+
+    p = load("calibrated").replace(fan=FanParams(max_gain=0.7))
+    f = math.sqrt(0.07952707287670507 * 0.2)  # the bandwidth search's fourth trial
+    mp = pytest.MonkeyPatch()
+    mp.setattr(q._DaqpBackend, "_solve_rows", counted)
+    try:
+        res, _, _ = _circle(p, None, f, None)
+    finally:
+        mp.undo()
+    assert res.fallbacks == 0
+    assert len(passes) > 400 and max(passes) >= 2  # rows were added within a solve
+    assert max(passes) <= 4  # 3 measured; a cycle would run to the cap (13) first

@@ -144,6 +144,8 @@ class _DaqpBackend:
         self._A_new = False
         #: solves that needed rows of A (diagnostics)
         self.full_solves = 0
+        #: passes of the last rows-mode solve (at most the number of slots, then all rows)
+        self.last_passes = 0
         # the slots of rows of A (rows mode): slot i holds row _slot_row[i] (-1: none, then
         # the unit row e_0 with infinite bounds)
         self._k = rows if 0 < rows < m else 0
@@ -210,7 +212,15 @@ class _DaqpBackend:
             self._sub = None
             raise QpError("daqp: update failed (H not positive definite?)")
         iterations = 0
+        # rows put in a slot by this solve stay for the rest of it: each pass pins at least
+        # one more slot, so there are at most as many passes as slots (without the pin, an
+        # inactive row given up for a violated one can come back violated: a cycle)
+        pinned = np.zeros(rows.size, dtype=bool)
+        self.last_passes = 0
         while True:
+            self.last_passes += 1
+            if self.last_passes > self._k:  # unreachable with the pin; never loop on
+                return self._solve_full(ub_a, iterations, False)
             x, info = self._run(self._sub)
             iterations += int(info["iterations"])
             ax = self._ax
@@ -221,11 +231,12 @@ class _DaqpBackend:
             lam = info["lam"][n:]
             if not new.size:
                 break
-            free = np.flatnonzero((rows < 0) | (lam == 0.0))
-            if new.size > free.size:  # more rows than slots: all of them
+            free = np.flatnonzero(((rows < 0) | (lam == 0.0)) & ~pinned)
+            if new.size > free.size:  # more rows than free slots: all of them
                 return self._solve_full(ub_a, iterations, False)
             new = new[np.argsort(-ax[new])]
             slots = free[:new.size]
+            pinned[slots] = True
             rows[slots] = new
             sA[slots] = self._A[new]
             sbu[n + slots] = ub_a[new]
