@@ -89,6 +89,37 @@ class OpenLoopThermal:
         return self.temperatures.copy()
 
 
+def ekf_correction(static: ca.Function, x1: ca.SX, P1: ca.SX, yv: ca.SX, par: ca.SX,
+                   R: ca.SX, ta: ca.SX, i_s: int | None, i_m: int | None, i_b: int | None
+                   ) -> tuple[ca.SX, ca.SX, ca.SX]:
+    """The EKF's correction with the IMU's top view, as CasADi expressions: the numpy
+    arithmetic of :meth:`ThermalEkf.update` in the same order (the static top view and its
+    Jacobian, the 2x2 innovation inverse, the Joseph update, the clamps). Shared by the
+    compiled updates of :class:`ThermalEkf` and the fan EKF. Returns ``(x+, P+, innovation)``.
+    """
+    n = x1.shape[0]
+    _, z, Cz = static(x1[:3], par)
+    C = ca.horzcat(Cz, ca.SX.zeros(2, n - 3))
+    if i_b is not None:
+        C[:, i_b:i_b + 2] = ca.SX.eye(2)
+        z = z + x1[i_b:i_b + 2]
+    y = ca.vertcat(yv[0] * ca.cos(yv[1]), yv[0] * ca.sin(yv[1]))
+    CP = C @ P1
+    S = CP @ C.T + R
+    det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
+    S_inv = ca.vertcat(ca.horzcat(S[1, 1], -S[0, 1]), ca.horzcat(-S[1, 0], S[0, 0])) / det
+    K = (S_inv @ CP).T
+    innov = y - z
+    x2 = x1 + K @ innov
+    IKC = ca.SX.eye(n) - K @ C
+    P2 = IKC @ P1 @ IKC.T + K @ R @ K.T
+    x3 = ca.vertcat(ca.fmax(x2[:3], ta), x2[3:])
+    for i in (i_s, i_m):
+        if i is not None:
+            x3[i] = ca.fmin(ca.fmax(x3[i], 0.2), 5.0)
+    return x3, P2, innov
+
+
 @cache
 def _ekf_update(n: int, i_s: int | None, i_m: int | None, i_b: int | None) -> ca.Function:
     """:meth:`ThermalEkf.update` of one state layout as one compiled CasADi call.
@@ -125,25 +156,7 @@ def _ekf_update(n: int, i_s: int | None, i_m: int | None, i_b: int | None) -> ca
             F[i, i_m] = d_m[i]
     x1 = ca.if_else(has_u > 0, ca.vertcat(nxt, x[3:]), x)
     P1 = ca.if_else(has_u > 0, F @ P @ F.T + Q, P)
-    _, z, Cz = static(x1[:3], par)
-    C = ca.horzcat(Cz, ca.SX.zeros(2, n - 3))
-    if i_b is not None:
-        C[:, i_b:i_b + 2] = ca.SX.eye(2)
-        z = z + x1[i_b:i_b + 2]
-    y = ca.vertcat(yv[0] * ca.cos(yv[1]), yv[0] * ca.sin(yv[1]))
-    CP = C @ P1
-    S = CP @ C.T + R
-    det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
-    S_inv = ca.vertcat(ca.horzcat(S[1, 1], -S[0, 1]), ca.horzcat(-S[1, 0], S[0, 0])) / det
-    K = (S_inv @ CP).T
-    innov = y - z
-    x2 = x1 + K @ innov
-    IKC = ca.SX.eye(n) - K @ C
-    P2 = IKC @ P1 @ IKC.T + K @ R @ K.T
-    x3 = ca.vertcat(ca.fmax(x2[:3], ta), x2[3:])
-    for i in (i_s, i_m):
-        if i is not None:
-            x3[i] = ca.fmin(ca.fmax(x3[i], 0.2), 5.0)
+    x3, P2, innov = ekf_correction(static, x1, P1, yv, par, R, ta, i_s, i_m, i_b)
     name = f"ekf_update_{n}_{i_s}_{i_m}_{i_b}".replace("None", "x")
     f = ca.Function(name, [x, P, u, has_u, yv, par, lam0, cth0, ta, h, Q, R],
                     [x3, P2, innov])

@@ -25,7 +25,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from tcawrist.control.estimators import ThermalEkf
+from tcawrist.control.estimators import ThermalEkf, ekf_correction
 from tcawrist.model.compiled import BufferedFunction, compile_functions
 from tcawrist.model.fan import LINEAR_BELOW, FanModel, shape
 from tcawrist.model.statics import static_symbolic
@@ -94,25 +94,7 @@ def _fan_ekf_update(n: int, i_s: int | None, i_m: int | None, i_b: int | None, n
     x1 = ca.vertcat(nxt, x[3:])
     P1 = F @ P @ F.T + Q
     # the correction (ThermalEkf.update)
-    _, z, Cz = static(x1[:3], par)
-    C = ca.horzcat(Cz, ca.SX.zeros(2, n - 3))
-    if i_b is not None:
-        C[:, i_b:i_b + 2] = ca.SX.eye(2)
-        z = z + x1[i_b:i_b + 2]
-    y = ca.vertcat(yv[0] * ca.cos(yv[1]), yv[0] * ca.sin(yv[1]))
-    CP = C @ P1
-    S = CP @ C.T + R
-    det = S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]
-    S_inv = ca.vertcat(ca.horzcat(S[1, 1], -S[0, 1]), ca.horzcat(-S[1, 0], S[0, 0])) / det
-    K = (S_inv @ CP).T
-    innov = y - z
-    x2 = x1 + K @ innov
-    IKC = ca.SX.eye(n) - K @ C
-    P2 = IKC @ P1 @ IKC.T + K @ R @ K.T
-    x3 = ca.vertcat(ca.fmax(x2[:3], ta), x2[3:])
-    for i in (i_s, i_m):
-        if i is not None:
-            x3[i] = ca.fmin(ca.fmax(x3[i], 0.2), 5.0)
+    x3, P2, innov = ekf_correction(static, x1, P1, yv, par, R, ta, i_s, i_m, i_b)
     name = f"fan_ekf_update_{n}_{i_s}_{i_m}_{i_b}_f{nf}".replace("None", "x")
     f = ca.Function(name, [x, P, u, v, yv, par, lam0, cth0, ta, h, Q, R, spd, lag, k, W,
                            expo], [x3, P2, innov, s_next, mult])
