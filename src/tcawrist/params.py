@@ -235,16 +235,25 @@ class FanPlacement(enum.Enum):
     SHARED = "shared"
 
 
+#: Largest fan gain accepted anywhere (``[fan] max_gain``, the CLI's ``--fan-gain``, the
+#: fan fit's bounds): a fan multiplies the still-air conductance by at most ~20.
+MAX_FAN_GAIN = 20.0
+#: Accepted exponent ``m`` of the fan law ``g = g_max s^m`` (Nu ~ Re^m, m ~ 0.5).
+FAN_EXPONENT_RANGE = (0.1, 1.5)
+
+
 def _fan_gain(v: float) -> str | None:
     if v < 0:
         return "must be >= 0"
-    return None if v <= 20.0 else ("must be <= 20 (a fan multiplies the still-air "
-                                   "conductance by at most ~20; docs/fans.md)")
+    return None if v <= MAX_FAN_GAIN else (
+        f"must be <= {MAX_FAN_GAIN:g} (a fan multiplies the still-air conductance by at most "
+        f"~{MAX_FAN_GAIN:g}; docs/fans.md)")
 
 
 def _fan_exponent(v: float) -> str | None:
-    return None if 0.1 <= v <= 1.5 else (
-        "must be in [0.1, 1.5] (forced convection over a cylinder: Nu ~ Re^m, m ~ 0.5)")
+    lo, hi = FAN_EXPONENT_RANGE
+    return None if lo <= v <= hi else (
+        f"must be in [{lo:g}, {hi:g}] (forced convection over a cylinder: Nu ~ Re^m, m ~ 0.5)")
 
 
 #: Accepted electrical power of one fan at full duty (W).

@@ -38,7 +38,7 @@ from tcawrist.analysis.audit import _power_rows, circle_error_rows, highest_freq
 from tcawrist.analysis.reach import max_temperature_rise
 from tcawrist.model.fan import FanModel
 from tcawrist.model.wrist import WristModel
-from tcawrist.params import WristParams
+from tcawrist.params import MAX_FAN_GAIN, WristParams
 
 __all__ = [
     "FanBoundReport",
@@ -141,8 +141,6 @@ def required_fan_gain(model: WristModel, theta: float, tolerance: float, freq_Hz
     return hi
 
 
-#: Largest fan gain accepted anywhere (the ``[fan] max_gain`` range of :mod:`tcawrist.params`).
-MAX_FAN_GAIN = 20.0
 
 
 def check_fan_gain(max_gain: Any, option: str = "max_gain") -> float:

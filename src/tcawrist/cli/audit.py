@@ -16,6 +16,8 @@ from typing import Annotated, Any
 
 import typer
 
+from tcawrist.params import MAX_FAN_GAIN
+
 __all__ = ["register", "fan_rows", "fan_json"]
 
 
@@ -37,7 +39,8 @@ def register(app: typer.Typer) -> None:
             "frequency limit within the tolerance with fans of the set's \\[fan] max_gain, "
             "beside the passive one, and the instant-cooling ceiling.")] = False,
         fan_gain: Annotated[float | None, typer.Option(
-            "--fan-gain", help="Fan gain g_max in [0, 20] (lambda = lambda_0 (1 + g_max) at "
+            "--fan-gain", help=f"Fan gain g_max in [0, {MAX_FAN_GAIN:g}] (lambda = lambda_0 "
+            "(1 + g_max) at "
             "full speed) instead of the set's \\[fan] max_gain; implies --fans.")] = None,
     ) -> None:
         """What a parameter set can physically do, against the paper's claims.

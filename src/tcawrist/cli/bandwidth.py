@@ -18,6 +18,7 @@ from typing import Annotated, Any
 import typer
 
 from tcawrist.cli.track import TWIN_OF_MODEL, load_params_option
+from tcawrist.params import MAX_FAN_GAIN
 
 __all__ = ["register", "AMPLITUDE_RANGE_DEG", "FREQUENCY_RANGE_HZ", "PRECISION_RANGE"]
 
@@ -59,7 +60,8 @@ def register(app: typer.Typer) -> None:
             "and plant with a \\[fan] section, against the fan-limited physical bound. "
             "Without it both sets lose their fans (passive cooling).")] = False,
         fan_gain: Annotated[float | None, typer.Option(
-            "--fan-gain", help="The fan gain g_max in [0, 20] of model and plant (their \\[fan] "
+            "--fan-gain", help=f"The fan gain g_max in [0, {MAX_FAN_GAIN:g}] of model and plant "
+            "(their \\[fan] "
             "max_gain replaced; a set without \\[fan] gets the documented defaults, "
             "docs/fans.md); implies --fans.")] = None,
         amplitude: Annotated[float, typer.Option(

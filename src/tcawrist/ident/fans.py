@@ -40,6 +40,9 @@ from scipy.stats import norm
 
 from tcawrist.model.fan import FanModel, simulate_thermal
 from tcawrist.model.thermal import ThermalStep
+from tcawrist.params import FAN_EXPONENT_RANGE, MAX_FAN_GAIN
+
+M_LO, M_HI = FAN_EXPONENT_RANGE
 
 if TYPE_CHECKING:
     from tcawrist.params import WristParams
@@ -143,8 +146,8 @@ def fit_fan_gain(T_meas: Any, P: Any, v: Any, step: ThermalStep, prior: FanModel
 
     x0 = np.concatenate([[max(prior.max_gain, 0.1)], [prior.exponent] if fit_exponent else [],
                          T_meas[0]])
-    lo = np.concatenate([[0.0], [0.1] if fit_exponent else [], np.full(3, -np.inf)])
-    hi = np.concatenate([[20.0], [1.5] if fit_exponent else [], np.full(3, np.inf)])
+    lo = np.concatenate([[0.0], [M_LO] if fit_exponent else [], np.full(3, -np.inf)])
+    hi = np.concatenate([[MAX_FAN_GAIN], [M_HI] if fit_exponent else [], np.full(3, np.inf)])
     res = least_squares(residual, x0, bounds=(lo, hi), x_scale="jac", method="trf")
     r = res.fun
     dof = max(r.size - res.x.size, 1)
@@ -317,8 +320,9 @@ def fit_fan_gain_pose(z_meas: Any, P: Any, v: Any, step: ThermalStep, prior: Fan
 
     x0 = np.concatenate([[max(prior.max_gain, 0.1)], [prior.exponent] if fit_exponent else [],
                          [1.0], z_meas[0] - top_view(T_start)[0]])
-    lo = np.concatenate([[0.0], [0.1] if fit_exponent else [], [0.2], [-np.inf, -np.inf]])
-    hi = np.concatenate([[20.0], [1.5] if fit_exponent else [], [5.0], [np.inf, np.inf]])
+    lo = np.concatenate([[0.0], [M_LO] if fit_exponent else [], [0.2], [-np.inf, -np.inf]])
+    hi = np.concatenate([[MAX_FAN_GAIN], [M_HI] if fit_exponent else [], [5.0],
+                         [np.inf, np.inf]])
     J0 = jacobian(x0)
     if float(np.linalg.norm(J0[:, 0])) < 1e-9 * max(1.0, float(np.linalg.norm(J0))):
         raise FanFitError("the pose does not see the fans: with the heaters at equal powers "
