@@ -19,14 +19,6 @@ from tcawrist.cli.main import app
 runner = CliRunner()
 
 
-def _one_line_error(r: object, *needles: str) -> None:
-    assert r.exit_code == 2, r.output
-    err = r.stderr.strip()
-    assert err.startswith("error: ") and "\n" not in err, err
-    for n in needles:
-        assert n in err, (n, err)
-
-
 @pytest.fixture()
 def fake_lps(monkeypatch: pytest.MonkeyPatch) -> list[dict]:
     """The audit and the fan bound replaced by recorders (the LPs cost seconds): what the
@@ -101,19 +93,21 @@ def test_without_fans_the_audit_is_unchanged(tmp_path: Path, fake_lps: list[dict
     (["--fan-gain", "abc"], ("--fan-gain",)),
 ])
 def test_fan_errors_are_one_line_and_write_nothing(tmp_path: Path, fake_lps: list[dict],
-                                                  argv: list[str], needles: tuple) -> None:
+                                                  argv: list[str], needles: tuple,
+                                                  one_line_error) -> None:
     js = tmp_path / "a.json"
     r = runner.invoke(app, ["audit", "calibrated", *argv, "--json", str(js)])
-    _one_line_error(r, *needles)
+    one_line_error(r, *needles)
     assert not js.exists() and fake_lps == []
     assert list(tmp_path.iterdir()) == []
 
 
-def test_existing_json_is_refused_before_the_audit(tmp_path: Path, fake_lps: list[dict]) -> None:
+def test_existing_json_is_refused_before_the_audit(tmp_path: Path, fake_lps: list[dict],
+                                                   one_line_error) -> None:
     js = tmp_path / "a.json"
     js.write_text("{}")
     r = runner.invoke(app, ["audit", "calibrated", "--fan-gain", "0.7", "--json", str(js)])
-    _one_line_error(r, "exists", "--overwrite")
+    one_line_error(r, "exists", "--overwrite")
     assert js.read_text() == "{}" and fake_lps == []
 
 

@@ -18,14 +18,6 @@ from tcawrist.experiments.tracking import bandwidth_trials_bound
 runner = CliRunner()
 
 
-def _one_line_error(r: object, *needles: str) -> None:
-    assert r.exit_code == 2, r.output
-    err = r.stderr.strip()
-    assert err.startswith("error: ") and "\n" not in err, err
-    for n in needles:
-        assert n in err, (n, err)
-
-
 @pytest.mark.parametrize(("argv", "needles"), [
     (["--amplitude", "0"], ("--amplitude", "(0, 60)")),
     (["--amplitude", "60"], ("--amplitude",)),
@@ -47,17 +39,18 @@ def _one_line_error(r: object, *needles: str) -> None:
 ])
 def test_bad_options_are_one_line_and_write_nothing(tmp_path: Path, argv: list[str],
                                                     needles: tuple,
-                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+                                                    monkeypatch: pytest.MonkeyPatch,
+                                                    one_line_error) -> None:
     monkeypatch.chdir(tmp_path)
     r = runner.invoke(app, ["bandwidth", *argv])
-    _one_line_error(r, *needles)
+    one_line_error(r, *needles)
     assert list(tmp_path.iterdir()) == []
 
 
-def test_fans_need_a_fan_section_or_a_gain(tmp_path: Path) -> None:
+def test_fans_need_a_fan_section_or_a_gain(tmp_path: Path, one_line_error) -> None:
     r = runner.invoke(app, ["bandwidth", "--fans", "--controller", "pid-tuned",
                             "--json", str(tmp_path / "b.json")])
-    _one_line_error(r, "--fans", "no [fan] section", "--fan-gain")
+    one_line_error(r, "--fans", "no [fan] section", "--fan-gain")
     assert list(tmp_path.iterdir()) == []
 
 
@@ -95,7 +88,7 @@ def _search(tmp_path: Path, *extra: str) -> tuple[object, dict, list[str]]:
 
 
 def test_pid_search_json_and_no_overwrite(tmp_path: Path,
-                                         monkeypatch: pytest.MonkeyPatch) -> None:
+                                         monkeypatch: pytest.MonkeyPatch, one_line_error) -> None:
     """A short real search (PID, coarse bracket; the LP replaced by a recorder, it is tested
     in tests/analysis): the JSON's frequency is the highest passing trial, every verdict
     follows the tolerance, the limit is the audit's for the same circle and tolerance, and
@@ -128,7 +121,7 @@ def test_pid_search_json_and_no_overwrite(tmp_path: Path,
     js = tmp_path / "bw.json"
     before = js.read_text()
     r = runner.invoke(app, argv)
-    _one_line_error(r, "exists", "--overwrite")
+    one_line_error(r, "exists", "--overwrite")
     assert js.read_text() == before
 
 
@@ -139,8 +132,8 @@ def test_pid_search_never_beats_the_physical_limit(tmp_path: Path) -> None:
     assert 0 < doc["frequency_Hz"] <= doc["physical_limit_passive_Hz"]
 
 
-def test_the_json_is_never_the_model_file(tmp_path: Path) -> None:
+def test_the_json_is_never_the_model_file(tmp_path: Path, one_line_error) -> None:
     f = tmp_path / "m.json"
     f.write_text(params.to_toml(params.load("calibrated")))
     r = runner.invoke(app, ["bandwidth", "--model", str(f), "--json", str(f), "--overwrite"])
-    _one_line_error(r, "input")
+    one_line_error(r, "input")

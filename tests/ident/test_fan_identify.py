@@ -23,14 +23,6 @@ H = 0.2
 TRUE_GAIN = 0.9
 
 
-def _one_line_error(r: object, *needles: str) -> None:
-    assert r.exit_code == 2, r.output
-    err = r.stderr.strip()
-    assert err.startswith("error: ") and "\n" not in err, err
-    for n in needles:
-        assert n in err, (n, err)
-
-
 def _write(path: Path, cols: dict[str, np.ndarray]) -> Path:
     np.savetxt(path, np.column_stack(list(cols.values())), delimiter=",",
                header=",".join(cols), comments="")
@@ -95,15 +87,15 @@ def test_fan_gain_recovered_within_its_interval(logs: dict[str, Path], tmp_path:
     ("rig", ["--pose", "true"], ("--pose true",)),
 ])
 def test_fan_fit_errors_write_nothing(logs: dict[str, Path], tmp_path: Path, log: str,
-                                      argv: list[str], needles: tuple) -> None:
+                                      argv: list[str], needles: tuple, one_line_error) -> None:
     argv = ["--params", str(logs["start"]), "--fit", "fan_gain", *argv]
     r = runner.invoke(app, ["identify", str(logs[log]), *argv, "--out",
                             str(tmp_path / "fit.toml")])
-    _one_line_error(r, *needles)
+    one_line_error(r, *needles)
     assert list(tmp_path.iterdir()) == []
 
 
-def test_exponent_needs_two_duties(tmp_path: Path, logs: dict[str, Path]) -> None:
+def test_exponent_needs_two_duties(tmp_path: Path, logs: dict[str, Path], one_line_error) -> None:
     p = params.load("calibrated")
     step = ThermalStep.of(p, H)
     P, v = fan_step_inputs(1, H, [1.0, 1.5, 2.0], duties=(1.0,))
@@ -119,13 +111,13 @@ def test_exponent_needs_two_duties(tmp_path: Path, logs: dict[str, Path]) -> Non
     # the per-TCA start set does not match a log of one shared fan
     r = runner.invoke(app, ["identify", str(log), "--params", str(logs["start"]), "--fit",
                             "fan_gain", "--out", str(tmp_path / "a.toml")])
-    _one_line_error(r, "1 fan duty column", "3 fan(s)")
+    one_line_error(r, "1 fan duty column", "3 fan(s)")
     shared = tmp_path / "shared.toml"
     shared.write_text(params.to_toml(p.replace(name="shared", fan=params.FanParams(
         placement=params.FanPlacement.SHARED, max_gain=0.4))))
     r = runner.invoke(app, ["identify", str(log), "--params", str(shared), "--fit",
                             "fan_gain,fan_exponent", "--out", str(tmp_path / "b.toml")])
-    _one_line_error(r, "two or more duties")
+    one_line_error(r, "two or more duties")
     r = runner.invoke(app, ["identify", str(log), "--params", str(shared), "--fit",
                             "fan_gain", "--out", str(tmp_path / "c.toml")])
     assert r.exit_code == 0, r.output
