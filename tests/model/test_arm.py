@@ -388,7 +388,8 @@ def test_rk4_matches_cvodes_on_the_arm(model3: ArmModel) -> None:
         ArmIntegrator(model3).run(x0, np.zeros((2, 3)))
 
 
-def test_any_number_of_modules() -> None:
+def test_any_number_of_modules(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("TCAWRIST_COMPILE", "0")  # a layout only this test builds: not compiled
     m = ArmModel(uniform_arm(2, counts=(2, 1), payload_kg=0.01))
     x = m.rest_state()
     assert m.n_x == 14 and m.n_u == 6
@@ -416,8 +417,11 @@ def test_decoupled_model_is_exact_for_one_module_and_wrong_for_three(arm3: ArmPa
     assert max(r.static["theta_max_deg"]) > 0.3
 
 
-def test_lumped_links_are_a_small_error(arm3: ArmParams) -> None:
-    rod, lumped = ArmModel(arm3), ArmModel(arm3, links="lumped")
+def test_lumped_links_are_a_small_error(arm3: ArmParams, monkeypatch: pytest.MonkeyPatch
+                                        ) -> None:
+    rod = ArmModel(arm3)
+    monkeypatch.setenv("TCAWRIST_COMPILE", "0")  # a layout only this test builds: not compiled
+    lumped = ArmModel(arm3, links="lumped")
     T = 25 + np.array([60, 0, 0, 0, 40, 0, 0, 0, 60.0])
     qa, qb = rod.static_equilibrium(T), lumped.static_equilibrium(T)
     d = 1e3 * np.linalg.norm(rod.tip_position(qa) - rod.tip_position(qb))
