@@ -89,6 +89,35 @@ class OpenLoopThermal:
         return self.temperatures.copy()
 
 
+def ekf_prediction(x: ca.SX, P: ca.SX, u: ca.SX, lam0: ca.SX, cth0: ca.SX, ta: ca.SX,
+                   h: ca.SX, Q: ca.SX, i_s: int | None, i_m: int | None,
+                   mult: ca.SX | float = 1.0) -> tuple[ca.SX, ca.SX]:
+    """The EKF's prediction over one period as CasADi expressions: Eq. (1)'s exact step with
+    the scales ``s``, ``m`` and a conductance multiplier ``mult`` (a fan's; 1: none), and its
+    Jacobian (:meth:`~tcawrist.model.thermal.ThermalStep.step_scaled_with`'s law and
+    derivatives). Shared by the compiled updates of :class:`ThermalEkf` and the fan EKF.
+    Returns ``(x+, P+)``."""
+    n = x.shape[0]
+    s = x[i_s] if i_s is not None else 1.0
+    m = x[i_m] if i_m is not None else 1.0
+    lam, cth = s * mult * lam0, m * cth0
+    a = ca.exp(-h * lam / cth)
+    dT = x[:3] - ta
+    ss = u / lam
+    nxt = ta + a * (dT - ss) + ss
+    d_s = (-(h * mult * lam0 / cth) * a) * (dT - ss) - (1.0 - a) * ss / s
+    d_m = ((h * lam / (cth * m)) * a) * (dT - ss)
+    F = ca.SX.eye(n)
+    for i in range(3):
+        F[i, i] = ca.exp((-h * lam0[i] / cth0[i]) * (mult if isinstance(mult, float)
+                                                      else mult[i]) * (s / m))
+        if i_s is not None:
+            F[i, i_s] = d_s[i]
+        if i_m is not None:
+            F[i, i_m] = d_m[i]
+    return ca.vertcat(nxt, x[3:]), F @ P @ F.T + Q
+
+
 def ekf_correction(static: ca.Function, x1: ca.SX, P1: ca.SX, yv: ca.SX, par: ca.SX,
                    R: ca.SX, ta: ca.SX, i_s: int | None, i_m: int | None, i_b: int | None
                    ) -> tuple[ca.SX, ca.SX, ca.SX]:
@@ -138,24 +167,9 @@ def _ekf_update(n: int, i_s: int | None, i_m: int | None, i_b: int | None) -> ca
     lam0, cth0 = ca.SX.sym("lam", 3), ca.SX.sym("cth", 3)
     ta, h = ca.SX.sym("ta"), ca.SX.sym("h")
     Q, R = ca.SX.sym("Q", n, n), ca.SX.sym("R", 2, 2)
-    s = x[i_s] if i_s is not None else 1.0
-    m = x[i_m] if i_m is not None else 1.0
-    lam, cth = s * lam0, m * cth0
-    a = ca.exp(-h * lam / cth)
-    dT = x[:3] - ta
-    ss = u / lam
-    nxt = ta + a * (dT - ss) + ss
-    d_s = (-(h * lam0 / cth) * a) * (dT - ss) - (1.0 - a) * ss / s
-    d_m = ((h * lam / (cth * m)) * a) * (dT - ss)
-    F = ca.SX.eye(n)
-    for i in range(3):
-        F[i, i] = ca.exp((-h * lam0[i] / cth0[i]) * (s / m))
-        if i_s is not None:
-            F[i, i_s] = d_s[i]
-        if i_m is not None:
-            F[i, i_m] = d_m[i]
-    x1 = ca.if_else(has_u > 0, ca.vertcat(nxt, x[3:]), x)
-    P1 = ca.if_else(has_u > 0, F @ P @ F.T + Q, P)
+    xp, Pp = ekf_prediction(x, P, u, lam0, cth0, ta, h, Q, i_s, i_m)
+    x1 = ca.if_else(has_u > 0, xp, x)
+    P1 = ca.if_else(has_u > 0, Pp, P)
     x3, P2, innov = ekf_correction(static, x1, P1, yv, par, R, ta, i_s, i_m, i_b)
     name = f"ekf_update_{n}_{i_s}_{i_m}_{i_b}".replace("None", "x")
     f = ca.Function(name, [x, P, u, has_u, yv, par, lam0, cth0, ta, h, Q, R],

@@ -25,7 +25,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from tcawrist.control.estimators import ThermalEkf, ekf_correction
+from tcawrist.control.estimators import ThermalEkf, ekf_correction, ekf_prediction
 from tcawrist.model.compiled import BufferedFunction, compile_functions
 from tcawrist.model.fan import LINEAR_BELOW, FanModel, shape
 from tcawrist.model.statics import static_symbolic
@@ -75,24 +75,7 @@ def _fan_ekf_update(n: int, i_s: int | None, i_m: int | None, i_b: int | None, n
     G = shape(ca.fmin(ca.fmax(s_mean, 0.0), 1.0), expo, LINEAR_BELOW)
     mult = 1.0 + k * ca.mtimes(W, G)
     # the prediction with the multiplier (ThermalStep.step_scaled_with)
-    s = x[i_s] if i_s is not None else 1.0
-    m = x[i_m] if i_m is not None else 1.0
-    lam, cth = s * mult * lam0, m * cth0
-    a = ca.exp(-h * lam / cth)
-    dT = x[:3] - ta
-    ss = u / lam
-    nxt = ta + a * (dT - ss) + ss
-    d_s = (-(h * mult * lam0 / cth) * a) * (dT - ss) - (1.0 - a) * ss / s
-    d_m = ((h * lam / (cth * m)) * a) * (dT - ss)
-    F = ca.SX.eye(n)
-    for i in range(3):
-        F[i, i] = ca.exp((-h * lam0[i] / cth0[i]) * mult[i] * (s / m))
-        if i_s is not None:
-            F[i, i_s] = d_s[i]
-        if i_m is not None:
-            F[i, i_m] = d_m[i]
-    x1 = ca.vertcat(nxt, x[3:])
-    P1 = F @ P @ F.T + Q
+    x1, P1 = ekf_prediction(x, P, u, lam0, cth0, ta, h, Q, i_s, i_m, mult)
     # the correction (ThermalEkf.update)
     x3, P2, innov = ekf_correction(static, x1, P1, yv, par, R, ta, i_s, i_m, i_b)
     name = f"fan_ekf_update_{n}_{i_s}_{i_m}_{i_b}_f{nf}".replace("None", "x")

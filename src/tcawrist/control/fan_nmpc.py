@@ -230,6 +230,8 @@ def growing_move_blocks(p: int, N: int) -> tuple[int, ...]:
     order = np.argsort(-(share - base), kind="stable")  # ties: the earlier move first
     base[order[:rest]] += 1
     return tuple(int(b) + 1 for b in base)
+
+
 #: Rows of the guard constraints the QP's workspace holds at once (``DenseQp(rows=...)``;
 #: at most 7 are active at once on the twin's circles; more fall back to all rows).
 QP_ROWS = 12
@@ -496,7 +498,7 @@ class FanNmpcController:
         """The copy of the guard and the planned guard at :meth:`guard_time_scale`."""
         self.guard.set_time_scale(self._time_bound)
         self._guard_lam = self.thermal.lam * self.guard.active_conductance_scale
-        if self.compiled is not False and hasattr(self, "_in"):
+        if self.compiled is not False:
             self._in["lam_g"][:] = self._guard_lam
 
     def reset(self) -> None:
@@ -545,10 +547,7 @@ class FanNmpcController:
         if reference.preview is None:
             th, ph = reference.theta, reference.phi
             return np.tile([th * math.cos(ph), th * math.sin(ph)], (p, 1))
-        pv = np.asarray(reference.preview, dtype=float)
-        if pv.shape != (p, 2):
-            raise ValueError(f"FanNmpcController: Reference.preview must have shape ({p}, 2),"
-                             f" got {pv.shape}")
+        pv = np.asarray(reference.preview, dtype=float)  # its shape checked by __call__
         return np.column_stack([pv[:, 0] * np.cos(pv[:, 1]), pv[:, 0] * np.sin(pv[:, 1])])
 
     def _qp(self, T0: np.ndarray, g0: np.ndarray, Tg0: np.ndarray, gg0: np.ndarray,

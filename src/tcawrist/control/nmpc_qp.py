@@ -219,7 +219,7 @@ class _DaqpBackend:
         self.last_passes = 0
         while True:
             self.last_passes += 1
-            if self.last_passes > self._k:  # unreachable with the pin; never loop on
+            if self.last_passes > self._k:  # every slot pinned: the full problem
                 return self._solve_full(ub_a, iterations, False)
             x, info = self._run(self._sub)
             iterations += int(info["iterations"])
