@@ -2,7 +2,9 @@
 
 The numbers are in tests/golden/closed_loop.json, written by tests/golden/make_closed_loop.py.
 The loop is deterministic in simulation (fixed-step RK4, no wall-clock budget), so the
-tolerance only absorbs floating-point differences between machines (1e-6 relative).
+tolerance only absorbs floating-point differences between machines (1e-6 relative), except
+for the chattering ``pid-paper``, whose numbers a last-bit change of its start moves by up to
+6 % (``make.CHATTERING``, measured by ``python tests/golden/make_closed_loop.py --spread``).
 """
 
 from __future__ import annotations
@@ -25,4 +27,5 @@ EXPECTED = json.loads((GOLDEN / "closed_loop.json").read_text())
 def test_short_closed_loop_matches_committed_numbers(kind: str) -> None:
     got = make.numbers(kind)
     for key, want in EXPECTED[kind].items():
-        assert got[key] == pytest.approx(want, rel=1e-6, abs=1e-9), (kind, key)
+        rel = make.CHATTERING.get(kind, {}).get(key, 1e-6)
+        assert got[key] == pytest.approx(want, rel=rel, abs=1e-9), (kind, key)
