@@ -726,8 +726,8 @@ class FanNmpcController:
                 alpha = self.dt / (cfg.output_bias_time_s + self.dt)
                 self._residual += alpha * (z_meas - z_model - offset - self._residual)
             self._bias = offset + self._residual
-        extra: dict = {"temperatures_C": T.copy(), "bias_rad": self._bias.copy(),
-                       "fan_speeds": fan_speeds.copy()}
+        # (fresh arrays each step, never changed in place: kept without copies)
+        extra: dict = {"temperatures_C": T, "bias_rad": self._bias, "fan_speeds": fan_speeds}
         nP = 3 * N
         try:
             if self.failure is not None and self.failure(t):

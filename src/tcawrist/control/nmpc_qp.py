@@ -202,10 +202,13 @@ class _DaqpBackend:
     def _solve_rows(self, ub_a: np.ndarray) -> QpResult:
         """Rows mode (module docstring): the rows in the slots, others added as violated."""
         n, sA, sbu, rows = self.n, self._sA, self._sbu, self._slot_row
-        used = np.flatnonzero(rows >= 0)
+        # (array methods, not np.flatnonzero / np.any: their Python wrappers cost more than
+        # the work on a dozen slots)
+        used = (rows >= 0).nonzero()[0]
         if used.size:  # the slots' rows with this solve's data
-            sA[used] = self._A[rows[used]]
-            sbu[n + used] = ub_a[rows[used]]
+            taken = rows[used]
+            sA[used] = self._A[taken]
+            sbu[n + used] = ub_a[taken]
         if self._sub is None:
             self._sub = self._setup(sA, sbu, self._sbl)
         elif self._sub.update(H=self._H, f=self._f, A=sA, bupper=sbu) < 0:
@@ -226,24 +229,25 @@ class _DaqpBackend:
             ax = self._ax
             np.matmul(self._A, x, out=ax)
             ax -= ub_a
-            ax[rows[rows >= 0]] = -np.inf  # in the QP (within DAQP's tolerance)
-            new = np.flatnonzero(ax > ACCEPT_TOL)
+            ax[rows[used]] = -np.inf  # in the QP (within DAQP's tolerance)
+            new = (ax > ACCEPT_TOL).nonzero()[0]
             lam = info["lam"][n:]
             if not new.size:
                 break
-            free = np.flatnonzero(((rows < 0) | (lam == 0.0)) & ~pinned)
+            free = (((rows < 0) | (lam == 0.0)) & ~pinned).nonzero()[0]
             if new.size > free.size:  # more rows than free slots: all of them
                 return self._solve_full(ub_a, iterations, False)
             new = new[np.argsort(-ax[new])]
             slots = free[:new.size]
             pinned[slots] = True
             rows[slots] = new
+            used = (rows >= 0).nonzero()[0]
             sA[slots] = self._A[new]
             sbu[n + slots] = ub_a[new]
             if self._sub.update(A=sA, bupper=sbu) < 0:
                 self._sub = None
                 raise QpError("daqp: update failed")
-        if np.any(lam != 0.0):
+        if lam.any():  # (-0.0 counts as zero, as lam != 0 would)
             self.full_solves += 1
         return QpResult(x=x, iterations=iterations)
 
