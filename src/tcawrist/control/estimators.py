@@ -345,25 +345,38 @@ class ThermalEkf:
             F[:3, self._im] = d_m
         return xn, F
 
+    def _load_compiled(self, f: BufferedFunction, measurement: tuple[float, float]
+                       ) -> list[np.ndarray]:
+        """State, covariance and reading into a compiled update's inputs 0, 1 and 4 (the
+        layout this update and the fan EKF's share); returns the inputs."""
+        ins = f.inputs
+        ins[0][:, 0] = self._x
+        ins[1][...] = self.covariance
+        ins[4][0, 0], ins[4][1, 0] = measurement[0], measurement[1]
+        return ins
+
+    def _store_compiled(self, f: BufferedFunction) -> np.ndarray:
+        """State, covariance and innovation from a compiled update's outputs 0-2; returns
+        the temperature estimate (°C)."""
+        out = f.outputs
+        self._x = out[0][:, 0].copy()
+        self.covariance = out[1].copy()
+        self.innovation = out[2][:, 0].copy()
+        return self._x[:3].copy()
+
     def update(self, u_sent: np.ndarray | None, measurement: tuple[float, float]
                ) -> np.ndarray:
         """Predict with the powers sent, then correct with the IMU reading."""
         f = self._compiled
         if f is not None:
-            ins = f.inputs
-            ins[0][:, 0] = self._x
-            ins[1][...] = self.covariance
+            ins = self._load_compiled(f, measurement)
             if u_sent is None:
                 ins[3][0, 0] = 0.0
             else:
                 ins[3][0, 0] = 1.0
                 ins[2][:, 0] = u_sent
-            ins[4][0, 0], ins[4][1, 0] = measurement[0], measurement[1]
             f.evaluate()
-            self._x = f.outputs[0][:, 0].copy()
-            self.covariance = f.outputs[1].copy()
-            self.innovation = f.outputs[2][:, 0].copy()
-            return self._x[:3].copy()
+            return self._store_compiled(f)
         x, P = self._x, self.covariance
         if u_sent is not None:
             x, F = self._predict(x, np.asarray(u_sent, float))

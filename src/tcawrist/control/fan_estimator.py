@@ -170,21 +170,15 @@ class FanThermalEkf(ThermalEkf):
                              f"got {u.size} values")
         f = self._fan_compiled
         if f is not None:
-            ins = f.inputs
-            ins[0][:, 0] = self._x
-            ins[1][...] = self.covariance
+            ins = self._load_compiled(f, measurement)
             ins[2][:, 0] = u[:3]
             ins[3][:, 0] = duty
-            ins[4][0, 0], ins[4][1, 0] = measurement[0], measurement[1]
             ins[12][:, 0] = self.fan_speeds
             f.evaluate()
             out = f.outputs
-            self._x = out[0][:, 0].copy()
-            self.covariance = out[1].copy()
-            self.innovation = out[2][:, 0].copy()
             self.fan_speeds = out[3][:, 0].copy()
             self.multiplier = out[4][:, 0].copy()
-            return self._x[:3].copy()
+            return self._store_compiled(f)
         self.fan_speeds, mean = self.fan.speed_step(self.fan_speeds, duty, self.dt)
         self.multiplier = self.fan.fan_multiplier(mean)
         return super().update(u[:3], measurement)
