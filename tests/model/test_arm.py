@@ -388,6 +388,15 @@ def test_rk4_matches_cvodes_on_the_arm(model3: ArmModel) -> None:
         ArmIntegrator(model3).run(x0, np.zeros((2, 3)))
 
 
+def test_a_failed_arm_integration_is_the_wrists_integration_error(model3: ArmModel) -> None:
+    from tcawrist.sim.integrators import IntegrationError as WristIntegrationError
+
+    x0 = model3.rest_state()
+    x0[0] = np.nan  # a NaN state: RK4 carries it to the end, the check names the period
+    with pytest.raises(WristIntegrationError, match="NaN/inf in period 0"):
+        ArmIntegrator(model3, 0.1, "rk4").run(x0, np.zeros((2, model3.n_u)))
+
+
 def test_any_number_of_modules(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("TCAWRIST_COMPILE", "0")  # a layout only this test builds: not compiled
     m = ArmModel(uniform_arm(2, counts=(2, 1), payload_kg=0.01))

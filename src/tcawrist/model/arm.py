@@ -32,6 +32,7 @@ from tcawrist.model.arm_lagrangian import (
     symbolic_arm_constants,
 )
 from tcawrist.model.compiled import compile_functions
+from tcawrist.model.errors import IntegrationError
 
 __all__ = ["ArmIntegrator", "ArmModel", "IntegrationError", "Method", "StaticsError",
            "build_timing", "symbolic_arm"]
@@ -39,10 +40,6 @@ __all__ = ["ArmIntegrator", "ArmModel", "IntegrationError", "Method", "StaticsEr
 
 class StaticsError(RuntimeError):
     """No stable static equilibrium was found."""
-
-
-class IntegrationError(RuntimeError):
-    """The integrator could not advance the state (NaN, step budget exhausted)."""
 
 
 class Method(StrEnum):

@@ -24,6 +24,7 @@ import casadi as ca
 import numpy as np
 
 from tcawrist.model.compiled import BufferedFunction
+from tcawrist.model.errors import IntegrationError
 from tcawrist.model.kinematics import STRAIGHT_TILT
 from tcawrist.model.lagrangian import Coords
 from tcawrist.model.wrist import WristModel
@@ -62,10 +63,6 @@ def _polar_of_tilt(xi: list[float]) -> list[float]:
 def _polar_of_polar(xi: list[float]) -> list[float]:
     """:meth:`~tcawrist.model.wrist.WristModel.to_polar` of a polar-coordinate state."""
     return [xi[0], xi[1] % _TWO_PI, *xi[2:]]
-
-
-class IntegrationError(RuntimeError):
-    """The integrator could not advance the state (NaN, stall, step budget exhausted)."""
 
 
 class Method(StrEnum):
