@@ -18,7 +18,9 @@ hold, largest top-view error over the second cycle (the bandwidth criterion: ≤
    same relaxed guard), with 10 one-stage moves (before the growing moves) and 30 moves
    instead of the default 8 growing ones, and the perfect-model runs of 1. with 30 moves and
    with an exact guard (credit 1, the model's own spin-up lag); with the largest true TCA
-   temperature and guard estimate.
+   temperature and guard estimate;
+4. **the NMPC's settings with a perfect model** at the last frequency: guard, SQP
+   iterations, weights, horizon, moves, grid (docs/fans.md, "The twin's own limit").
 
 Usage::
 
@@ -35,7 +37,7 @@ import numpy as np
 
 from tcawrist.analysis.fans import circle_min_error_fans
 from tcawrist.control.fan_guard import FanGuard
-from tcawrist.control.fan_nmpc import FanNmpcController
+from tcawrist.control.fan_nmpc import FanNmpcController, growing_move_blocks
 from tcawrist.control.loop import run_closed_loop
 from tcawrist.experiments.scenario import ControllerKind, Scenario, twin_of
 from tcawrist.experiments.tracking import LEAD_IN_S
@@ -52,18 +54,20 @@ def scenario(model, plant, f: float) -> Scenario:
 
 
 def closed_loop(model, plant, f: float, control_steps: int | None = None,
-                relax: float | None = None,
-                exact_guard: bool = False) -> tuple[float, float, float, float]:
-    """One run of ``nmpc-fans`` (``plant`` None: the twin of ``model``): largest and RMS
-    top-view error (°) over the second cycle, hottest true TCA and guard estimate (°C)."""
+                relax: float | None = None, exact_guard: bool = False,
+                **config: object) -> tuple[float, float, float, float]:
+    """One run of ``nmpc-fans`` (``plant`` None: the twin of ``model``; ``config``: fields
+    of its ``FanNmpcConfig``): largest and RMS top-view error (°) over the second cycle,
+    hottest true TCA and guard estimate (°C)."""
     sc = scenario(model, plant, f)
     ctrl, plant_, ref, x0 = sc.build()
     kw = {"credit": 1.0, "spin_up_factor": 1.0} if exact_guard else {}
-    if control_steps is not None or exact_guard:
+    if control_steps is not None or exact_guard or config:
         cfg = dataclasses.replace(ctrl.config, **({} if control_steps is None else {
-            "control_steps": control_steps, "move_blocks": (1,) * control_steps}),
+            "control_steps": control_steps,
+            "move_blocks": config.pop("move_blocks", (1,) * control_steps)}),
                                   **({"guard_credit": 1.0, "guard_spin_up_factor": 1.0}
-                                     if exact_guard else {}))
+                                     if exact_guard else {}), **config)
         ctrl = FanNmpcController(ctrl.model, cfg, dt=sc.dt_s)
     guard = FanGuard.for_model_error(sc.model_params(), sc.dt_s, 0.0, **kw)
     if relax is not None:  # the loop hands it to its guard (guard_time_scale)
@@ -129,6 +133,27 @@ def main() -> None:
              closed_loop(twin_still, twin_still, f, 30))
         line(f, "  the same with an exact guard", closed_loop(twin_still, twin_still, f, 30,
                                                            exact_guard=True))
+    f = freqs[-1]
+    print(f"4. the perfect-model twin (without friction and kappa) at {f:g} Hz: the NMPC's "
+          f"settings (scripts/fan_twin_optimum.py --plants still: its optimum)")
+    small = {"s_weight": (0.0,) * 3, "r_weight": (0.1,) * 3, "fan_weight": 0.1,
+             "fan_rate_weight": 0.1}
+    for name, kw in (("default", {}), ("exact guard", {"exact_guard": True}),
+                     ("3 SQP iterations a step", {"sqp_iterations": 3}),
+                     ("S = 0, R = 0.1", {"s_weight": (0.0,) * 3, "r_weight": (0.1,) * 3}),
+                     ("S_f = R_f = 0.1", {"fan_weight": 0.1, "fan_rate_weight": 0.1}),
+                     ("Q = 100", {"q_weight": (100.0, 100.0)}),
+                     ("45 stages (18.5 s)", {"prediction_steps": 45,
+                                             "move_blocks": growing_move_blocks(45, 8)}),
+                     ("12 moves", {"control_steps": 12,
+                                   "move_blocks": growing_move_blocks(30, 12)}),
+                     ("0.3 s grid, 40 stages", {"step_s": 0.3, "prediction_steps": 40,
+                                                "move_blocks": growing_move_blocks(40, 8)}),
+                     ("its temperature limit 140 C (T_max 150 C)",
+                      {"max_temperature_C": 140.0}),
+                     ("exact guard, 3 iterations, small weights",
+                      {"exact_guard": True, "sqp_iterations": 3, **small})):
+        line(f, name, closed_loop(twin_still, twin_still, f, **kw))
 
 
 if __name__ == "__main__":
