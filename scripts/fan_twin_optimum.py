@@ -242,7 +242,15 @@ def main() -> None:
     print(f"calibrated, [fan] g_max = {a.gain:g}; 15 deg circle, periodic optimum; per warm "
           f"start: OCP value / simulated (deg), hottest TCA (C), best iterate / iterations, "
           f"seconds (the first solve of a frequency includes the JIT compile)")
-    for f in (float(v) for v in a.freqs.split(",")):
+    try:
+        freqs = [float(v) for v in a.freqs.split(",")]
+    except ValueError:
+        ap.error(f"--freqs: comma-separated frequencies in Hz, got {a.freqs!r}")
+    if not all(0.0 < f <= 1.0 for f in freqs):
+        ap.error(f"--freqs: each in (0, 1] Hz, got {a.freqs!r}")
+    if a.elements < 1 or a.check < 1 or a.laps < 1:
+        ap.error("--elements, --check and --laps must be >= 1")
+    for f in freqs:
         n = round(a.laps / (f * DT))
         ocp = CircleOcp(variant, f, a.laps, n, a.elements)
         for name, model in models.items():
