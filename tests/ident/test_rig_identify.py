@@ -79,12 +79,21 @@ def test_cli_refuses_existing_outputs_before_connecting(tmp_path: Path) -> None:
     assert r.exit_code == 2, r.output
     assert "fitted.toml exists; pass --overwrite" in r.output
     assert "no such device" not in r.output  # refused before opening the port
-    r = runner.invoke(_app(), ["identify", "--port", "/dev/ttyNOPE7", "--out", str(out),
-                               "--overwrite", "--thermal-memory", str(tmp_path / "m.json")])
-    assert r.exit_code == 1 and "no such device" in r.output and "Traceback" not in r.output
     r = runner.invoke(_app(), ["identify", "--port", "x", "--margin-K", "120", "--out",
                                str(tmp_path / "o2")])
     assert r.exit_code == 2 and "leaves less than 5 K above ambient" in r.output
+
+
+@pytest.mark.slow
+def test_cli_missing_port_after_the_design_is_one_line(tmp_path: Path) -> None:
+    """With --overwrite the command designs the excitation (~8 s of simulation) and then
+    finds no port: a one-line error, no traceback."""
+    out = tmp_path / "ident"
+    out.mkdir()
+    (out / "fitted.toml").write_text("# earlier\n")
+    r = runner.invoke(_app(), ["identify", "--port", "/dev/ttyNOPE7", "--out", str(out),
+                               "--overwrite", "--thermal-memory", str(tmp_path / "m.json")])
+    assert r.exit_code == 1 and "no such device" in r.output and "Traceback" not in r.output
 
 
 @pytest.mark.slow
